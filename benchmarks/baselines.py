@@ -1,6 +1,6 @@
 r"""The usual script methods for fitting an SOPDT model, as competitors for the CasADi fit.
 
-Both baselines fit the same continuous-time model as :mod:`hotrod_nlp.shooting`,
+Both baselines fit the same continuous-time model as :mod:`hotrod_nlp.ident.shooting`,
 
 .. math::
 
@@ -52,8 +52,8 @@ References: Franklin, Powell, Workman, *Digital Control of Dynamic Systems*,
 the sample interval); C. F. Van Loan, "Computing integrals involving the
 matrix exponential", IEEE TAC 23(3), 1978; Nelder & Mead, Comput. J. 7, 1965.
 
-This module is written independently of :mod:`hotrod_nlp.shooting` and
-:mod:`hotrod_nlp.models`, so that it is a separate check of them.
+This module is written independently of :mod:`hotrod_nlp.ident.shooting` and
+:mod:`hotrod_nlp.ident.models`, so that it is a separate check of them.
 """
 
 from __future__ import annotations

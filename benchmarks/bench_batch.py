@@ -11,7 +11,7 @@ so nothing is skipped), first without and then with the diagnosis.  The loops ar
 virtual-plant logs (``problems.hidden``), one per hidden cause, all of the same
 length so that each worker builds the SOPDT NLP once and re-solves it (the
 ``nlp_built`` column counts the builds).  The rate is loops per second of wall
-time of :func:`hotrod_nlp.batch.run_batch` including the cluster's start-up;
+time of :func:`hotrod_nlp.workflows.batch.run_batch` including the cluster's start-up;
 the per-loop cost is each loop's own ``seconds`` (in its worker).
 
 The 5,000-loop estimate is computed from the measured per-loop cost; its
@@ -62,8 +62,8 @@ def make_batch(folder: Path, causes, duration: float, sample_period: float, name
 
 def _nlp_build_seconds(n: int) -> float:
     """Wall seconds to build one SOPDT shooting NLP of n samples (what a worker pays once per length)."""
-    from hotrod_nlp.models import SOPDT
-    from hotrod_nlp.shooting import ShootingProblem
+    from hotrod_nlp.ident.models import SOPDT
+    from hotrod_nlp.ident.shooting import ShootingProblem
 
     t0 = _clock.perf_counter()
     ShootingProblem(SOPDT, n)
@@ -71,7 +71,7 @@ def _nlp_build_seconds(n: int) -> float:
 
 
 def _run(manifest, out, workers, diagnose):
-    from hotrod_nlp.batch import run_batch
+    from hotrod_nlp.workflows.batch import run_batch
 
     load = os.getloadavg()[0]
     result = run_batch(manifest, out, workers=workers, diagnose=diagnose)

@@ -9,13 +9,13 @@ All methods run in ONE process, side by side, so the speed ratios are
 meaningful on a noisy shared machine; each timing is the median of
 ``--repeats`` runs (3 by default).  Methods:
 
-* seed ARX at the worksheet's T = 19, d = 12 (``hotrod_nlp.arx.fit_arx``);
-* automated ARX (``hotrod_nlp.arx.search_arx``);
+* seed ARX at the worksheet's T = 19, d = 12 (``hotrod_nlp.ident.arx.fit_arx``);
+* automated ARX (``hotrod_nlp.ident.arx.search_arx``);
 * Nelder--Mead + odeint (:func:`benchmarks.baselines.fit_nelder_mead_odeint`,
   2 x 1000 evaluations, the scripts' linear ``interp1d`` input);
 * ``least_squares`` + exact ZOH simulator
   (:func:`benchmarks.baselines.fit_least_squares_exact`);
-* the CasADi fit ``hotrod_nlp.shooting.fit(log)`` (ARX start, integer-delay
+* the CasADi fit ``hotrod_nlp.ident.shooting.fit(log)`` (ARX start, integer-delay
   search, IPOPT), timed as a whole.
 
 The two scipy baselines start from the automated ARX's continuous-time start
@@ -103,7 +103,7 @@ def _generated_problems(count, quick):
 
 def _own_problem(seed, n=2400, noise_sd=0.2, resolution=1.0, sample_period=1.0):
     """Fallback generator: staircase CV, exact ZOH simulation, noise, whole-unit quantisation."""
-    from hotrod_nlp.data import log_from_arrays
+    from hotrod_nlp.io import log_from_arrays
 
     rng = np.random.default_rng(1000 + seed)
     truth = dict(gain=rng.uniform(2.0, 5.0), tau1=rng.uniform(120, 240), tau2=rng.uniform(20, 60),
@@ -137,7 +137,7 @@ def _problem_of_length(n):
 
 
 def _rough_start(log):
-    """Start values when hotrod_nlp.arx is unavailable: a steady-state regression and the largest step."""
+    """Start values when hotrod_nlp.ident.arx is unavailable: a steady-state regression and the largest step."""
     time_, cv, pv = np.asarray(log.time), np.asarray(log.cv), np.asarray(log.pv)
     changes = np.flatnonzero(np.diff(cv)) + 1
     ends = np.append(changes, len(cv)) - 1            # last sample of each hold
@@ -181,7 +181,7 @@ def run_methods(log, truth, *, repeats, nm_repeats, arx, shooting):
         start_note = "automated ARX continuous_start()"
     if start is None:
         start = _rough_start(log)
-        start_note = "rough step/steady-state start (hotrod_nlp.arx unavailable)"
+        start_note = "rough step/steady-state start (hotrod_nlp.ident.arx unavailable)"
 
     nm, t_nm, _ = _timed(lambda: baselines.fit_nelder_mead_odeint(time_, cv, pv, start), nm_repeats)
     rows.append(dict(method="Nelder-Mead + odeint (2 x 1000 ev.)", params=nm.params, mse=nm.mse, seconds=t_nm,
@@ -330,13 +330,13 @@ def main(argv=None) -> int:
     command = "python -m benchmarks.bench_fit" + (" --quick" if args.quick else "")
     began = _clock.perf_counter()
 
-    arx, arx_why = _optional("hotrod_nlp.arx")
-    shooting, shooting_why = _optional("hotrod_nlp.shooting")
+    arx, arx_why = _optional("hotrod_nlp.ident.arx")
+    shooting, shooting_why = _optional("hotrod_nlp.ident.shooting")
     lines = ["# Fit benchmark: CasADi multiple shooting vs the usual script methods", "",
              f"Made by `{command}` on {_dt.date.today().isoformat()} (all methods in one run, side by side; "
              f"wall times are medians of {repeats} runs, Nelder-Mead + odeint {'1 run' if repeats == 1 else '3 runs on Hot Rod, 1 run on the generated problems'}).",
              "", "Machine: @MACHINE@.", "", TARGETS, ""]
-    for what, why in (("hotrod_nlp.arx", arx_why), ("hotrod_nlp.shooting", shooting_why)):
+    for what, why in (("hotrod_nlp.ident.arx", arx_why), ("hotrod_nlp.ident.shooting", shooting_why)):
         if why:
             lines += [f"**{what} is not available** ({why}); its rows are missing.", ""]
 
@@ -347,7 +347,7 @@ def main(argv=None) -> int:
     # Hot Rod
     hotrod_summary = None
     if HOTROD.is_file():
-        from hotrod_nlp.data import read_log
+        from hotrod_nlp.io import read_log
 
         log_progress("Hot Rod")
         log = read_log(HOTROD)

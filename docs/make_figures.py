@@ -26,9 +26,9 @@ SHOWN = ("data_model", "residuals", "finding_pv_level", "finding_autocorrelation
 
 
 def main(argv=None) -> int:
-    from hotrod_nlp.data import read_log
-    from hotrod_nlp.outputs import register_input, write_atomic
-    from hotrod_nlp.pipeline import analyse
+    from hotrod_nlp.io import read_log
+    from hotrod_nlp.io import register_input, write_atomic
+    from hotrod_nlp.workflows.pipeline import analyse
     from hotrod_nlp.report import make_figures
 
     import argparse

@@ -1,6 +1,6 @@
 """Problem factories shared by tests, benchmarks and docs.
 
-Every factory returns a :class:`Problem`: the data (a :class:`hotrod_nlp.data.Log`)
+Every factory returns a :class:`Problem`: the data (a :class:`hotrod_nlp.io.Log`)
 AND its truth (a dict), so a fit or a diagnosis can be scored against it.
 
 - :mod:`problems.sopdt`  -- generated clean SOPDT problems (``sopdt_problem``,
@@ -10,7 +10,7 @@ AND its truth (a dict), so a fit or a diagnosis can be scored against it.
 - :mod:`problems.hotrod` -- the real Hot Rod log with the seed worksheet's
   printed values as truth (``hotrod_problem``).
 
-The generators use :mod:`hotrod_nlp.plant` (SciPy integration), never the
+The generators use :mod:`problems.plant` (SciPy integration), never the
 fitting code, so they are an independent truth.  See ``docs/problems.md``.
 """
 
@@ -31,16 +31,16 @@ class Problem:
     ----------
     name : str
         Unique, stable id (e.g. ``"sopdt-07"``, ``"hidden-backlash-1"``, ``"hotrod"``).
-    log : hotrod_nlp.data.Log
+    log : hotrod_nlp.io.Log
         The data, as a user would load it.
     truth : dict
-        Generated problems: :func:`hotrod_nlp.plant.plant_truth` keys (``gain``,
+        Generated problems: :func:`problems.plant.plant_truth` keys (``gain``,
         ``tau1``, ``tau2``, ``dead_time``, ``ambient``, ``effect``, ``noise_sd``,
         ``resolution``, ``sample_period`` and the effect's parameter).  The real
         log: the worksheet's printed numbers (see :mod:`problems.hotrod`).
     description : str
         One line for reports.
-    plant : hotrod_nlp.plant.VirtualHotRod or None
+    plant : problems.plant.VirtualHotRod or None
         The generating plant (None for the real log).
     pv_true : ndarray or None
         The noise-free PV at the sample times (None for the real log).
@@ -70,7 +70,7 @@ class Problem:
         if keys and self.plant is not None:
             head += "; truth " + ", ".join(f"{k}={self.truth[k]:.6g}" for k in keys)
             if self.plant.effect is not None:
-                from hotrod_nlp.plant import EFFECT_PARAMETER
+                from problems.plant import EFFECT_PARAMETER
 
                 name = EFFECT_PARAMETER[self.plant.effect]
                 head += f", {name}={self.truth[name]:.6g}"
@@ -79,8 +79,8 @@ class Problem:
 
 def _build(name, plant, cv, *, rng, description, excitation, time=None, extra=None) -> Problem:
     """Simulate ``plant`` on ``cv`` and wrap the result (shared by the factories)."""
-    from hotrod_nlp.data import log_from_arrays
-    from hotrod_nlp.plant import plant_truth, simulate_plant
+    from hotrod_nlp.io import log_from_arrays
+    from problems.plant import plant_truth, simulate_plant
 
     cv = np.asarray(cv, dtype=float)
     if time is None:

@@ -1,7 +1,7 @@
 """Virtual-plant logs with exactly one hidden effect (issue 4, item 5).
 
 ``hidden_problem(cause, seed)`` builds the Hot-Rod-like heater/sensor plant of
-:mod:`hotrod_nlp.plant` (base parameters varied by +-15-20 % around the real
+:mod:`problems.plant` (base parameters varied by +-15-20 % around the real
 rod), adds the effect ``cause`` with a magnitude a user would meet, drives it
 with an excitation that reveals that effect, and returns a
 :class:`problems.Problem` whose ``truth`` holds the effect's parameter under
@@ -83,7 +83,7 @@ def _magnitude(cause: str, rng: np.random.Generator, tau1: float) -> float | Non
 def hidden_plant(cause: str, seed: int, *, magnitude: float | None = None, noise_sd: float | None = None,
                  resolution: float = 1.0, sample_period: float | None = None, top_cv: float = 80.0):
     """The plant of :func:`hidden_problem` (without simulating it)."""
-    from hotrod_nlp.plant import EFFECT_PARAMETER, VirtualHotRod
+    from problems.plant import EFFECT_PARAMETER, VirtualHotRod
 
     if cause not in CAUSES:
         raise ValueError(f"unknown cause {cause!r}; expected one of {', '.join(CAUSES)}")
@@ -115,7 +115,7 @@ def hidden_excitation(kind: str, n: int, plant, seed: int) -> np.ndarray:
     """CV for a hidden-effect problem: ``staircase`` (the fixed reversal pattern, holds 3.5 tau1),
     ``random_staircase`` (random levels, reversals, holds 3-5 tau1) or ``prbs``
     (levels 15-30 / 65-80 %, clock 0.25-0.45 tau1, drawn from the seed)."""
-    from hotrod_nlp.plant import prbs, staircase
+    from problems.plant import prbs, staircase
 
     from problems.sopdt import random_staircase_levels
 
@@ -199,7 +199,7 @@ def sopdt_misfit(problem: Problem, *, max_nfev: int = 60) -> dict:
 
     from scipy.optimize import least_squares
 
-    from hotrod_nlp.plant import simulate_plant
+    from problems.plant import simulate_plant
 
     plant = problem.plant
     base = plant.clean()

@@ -72,7 +72,7 @@ def hotrod_problem(shared_dir=None) -> Problem:
     """
     import copy
 
-    from hotrod_nlp.data import read_log
+    from hotrod_nlp.io import read_log
     from hotrod_nlp.errors import LogError
 
     shared = default_shared_dir() if shared_dir is None else Path(shared_dir)

@@ -20,8 +20,8 @@ __all__ = ["random_sopdt_plant", "random_staircase_levels", "sopdt_problem", "so
 
 
 def random_sopdt_plant(rng: np.random.Generator, *, noise_sd=0.2, resolution=1.0, sample_period=1.0):
-    """A clean :class:`~hotrod_nlp.plant.VirtualHotRod` with plausible random truth."""
-    from hotrod_nlp.plant import VirtualHotRod
+    """A clean :class:`~problems.plant.VirtualHotRod` with plausible random truth."""
+    from problems.plant import VirtualHotRod
 
     tau1 = float(rng.uniform(100.0, 300.0))
     return VirtualHotRod(
@@ -77,7 +77,7 @@ def sopdt_problem(seed: int, *, noise_sd: float = 0.2, resolution: float = 1.0, 
         CV levels (the first is the starting CV); default random (see
         :func:`random_staircase_levels`).
     """
-    from hotrod_nlp.plant import staircase
+    from problems.plant import staircase
 
     rng = np.random.default_rng([3, int(seed)])
     plant = random_sopdt_plant(rng, noise_sd=noise_sd, resolution=resolution, sample_period=sample_period)
@@ -117,7 +117,7 @@ def sopdt_problem_of_length(n: int, *, seed: int = 0, sample_period: float = 1.0
     short ``n`` still contains the first up-step: the lead is 10 % of the record
     or 120 s, whichever is shorter).
     """
-    from hotrod_nlp.plant import REVERSAL_LEVELS, VirtualHotRod, staircase
+    from problems.plant import REVERSAL_LEVELS, VirtualHotRod, staircase
 
     plant = VirtualHotRod(sample_period=sample_period)
     hold = max(2, int(round(700.0 / sample_period)))
@@ -132,10 +132,10 @@ def reference_fit(log, start=None) -> dict:
     """An independent SOPDT least-squares fit of ``log`` (ZOH input, steady state at the first CV).
 
     Minimises the simulation error of the plant's exact simulator
-    (:func:`hotrod_nlp.plant.simulate_plant`, no noise, no rounding) over gain,
+    (:func:`problems.plant.simulate_plant`, no noise, no rounding) over gain,
     tau1, tau2, dead_time and ambient with :func:`scipy.optimize.least_squares`
     (trust-region reflective, tolerances 1e-12).  It shares no code with
-    :mod:`hotrod_nlp.shooting`, so it is a reference for that fit.  ``start``
+    :mod:`hotrod_nlp.ident.shooting`, so it is a reference for that fit.  ``start``
     defaults to the Hot Rod plant's values.  Returns ``params`` (dict), ``mse``,
     ``nfev`` and ``success``.  About 0.5-2 s for a few thousand samples.
     """
@@ -143,7 +143,7 @@ def reference_fit(log, start=None) -> dict:
 
     from scipy.optimize import least_squares
 
-    from hotrod_nlp.plant import VirtualHotRod, simulate_plant
+    from problems.plant import VirtualHotRod, simulate_plant
 
     names = ("gain", "tau1", "tau2", "dead_time", "ambient")
     base = VirtualHotRod(noise_sd=0.0, resolution=0.0)

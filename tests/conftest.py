@@ -48,7 +48,7 @@ def worksheet_path() -> Path:
 
 @pytest.fixture(scope="session")
 def hotrod_log(hotrod_path):
-    from hotrod_nlp.data import read_log
+    from hotrod_nlp.io import read_log
 
     return read_log(hotrod_path)
 

@@ -11,8 +11,8 @@ import math
 import numpy as np
 import pytest
 
-from hotrod_nlp import arx
-from hotrod_nlp.data import log_from_arrays
+from hotrod_nlp.ident import arx
+from hotrod_nlp.io import log_from_arrays
 from hotrod_nlp.errors import LogError, OptionError
 
 WS = 1e-6  # relative agreement for quantities the worksheet does not print directly

@@ -13,8 +13,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from hotrod_nlp.checks import CHECK_IDS, SETTLE_TAUS, Check, check_log
-from hotrod_nlp.data import log_from_arrays
+from hotrod_nlp.diagnosis.checks import CHECK_IDS, SETTLE_TAUS, Check, check_log
+from hotrod_nlp.io import log_from_arrays
 
 TAU = (45.0, 169.5)   # worksheet time constants, s
 GAIN = 3.78           # worksheet gain, °F/%

@@ -9,8 +9,8 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from hotrod_nlp.data import (JITTER_TOLERANCE, Log, log_from_arrays, read_log, read_log_segments, read_long_log,
-                             require_excitation, require_rows)
+from hotrod_nlp.io import (JITTER_TOLERANCE, Log, log_from_arrays, read_log, read_log_segments, read_long_log,
+                           require_excitation, require_rows)
 from hotrod_nlp.errors import LogError
 
 # A small reference record with fractional values; every format below encodes exactly these numbers.
@@ -337,7 +337,7 @@ def test_read_speed_is_not_pandas():
     import subprocess
     import sys
 
-    code = "import sys, hotrod_nlp.data, hotrod_nlp.checks; print(sorted(m for m in ('pandas','scipy','casadi'," \
+    code = "import sys, hotrod_nlp.io.data, hotrod_nlp.diagnosis.checks; print(sorted(m for m in ('pandas','scipy','casadi'," \
            "'cvxpy','matplotlib') if m in sys.modules))"
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
     assert out.strip() == "[]"

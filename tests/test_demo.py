@@ -27,7 +27,7 @@ def demo_run(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def truth():
-    from hotrod_nlp.plant import demo_log
+    from problems.plant import demo_log
 
     return demo_log(seed=0)[1]
 

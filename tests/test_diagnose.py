@@ -1,6 +1,6 @@
 """The diagnosis must find the effect hidden in virtual-plant logs (problems.hidden) and name none on clean ones.
 
-Truth: the generating plant (hotrod_nlp.plant, SciPy integration, no code shared with the fit) and its
+Truth: the generating plant (problems.plant, SciPy integration, no code shared with the fit) and its
 effect parameter.  Targets of issue 4: the right cause, the effect within 20 % of the truth.
 The default suite runs one short problem per cause plus a clean one; the full suite (>= 3 per cause,
 ``-m slow``) reports the hit rate.
@@ -13,8 +13,8 @@ import json
 import numpy as np
 import pytest
 
-from hotrod_nlp.diagnose import ALL, diagnose
-from hotrod_nlp.extensions import EFFECT_PARAMETER
+from hotrod_nlp.diagnosis.diagnose import ALL, diagnose
+from hotrod_nlp.diagnosis.extensions import EFFECT_PARAMETER
 from problems.hidden import CAUSES, hidden_problem
 
 EFFECT_RTOL = 0.2  # issue 4 target: effect magnitude within 20 % of the truth

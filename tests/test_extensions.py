@@ -1,21 +1,21 @@
-"""Extensions against the independent virtual plant (SciPy expm / DOP853 in hotrod_nlp.plant)."""
+"""Extensions against the independent virtual plant (SciPy expm / DOP853 in problems.plant)."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from hotrod_nlp.diagnose import _simulate, _substeps
-from hotrod_nlp.extensions import (
+from hotrod_nlp.ident.integrate import simulate_output, substeps_for
+from hotrod_nlp.diagnosis.extensions import (
     EFFECT_PARAMETER,
     EXTENSIONS,
     SATURATION_SMOOTHING,
     play_operator,
     smooth_min,
 )
-from hotrod_nlp.models import SOPDT
-from hotrod_nlp.plant import EFFECT_PARAMETER as PLANT_EFFECT_PARAMETER
-from hotrod_nlp.plant import simulate_plant
+from hotrod_nlp.ident.models import SOPDT
+from problems.plant import EFFECT_PARAMETER as PLANT_EFFECT_PARAMETER
+from problems.plant import simulate_plant
 from problems.hidden import hidden_excitation, hidden_plant
 
 # simulation error of each extension against the exact plant, driven by the truth's parameters:
@@ -39,14 +39,14 @@ def test_extension_reproduces_the_exact_plant(cause):
     truth = plant.truth()
     p = {k: truth[k] for k in ("gain", "tau1", "tau2", "ambient", "dead_time")}
     if cause == "backlash":
-        y = _simulate(SOPDT, p, play_operator(cv, truth["backlash_width"]), 1.0, 1)
+        y = simulate_output(SOPDT, p, play_operator(cv, truth["backlash_width"]), 1.0, 1)
     else:
         name = EFFECT_PARAMETER[cause]
         p[name] = truth[name]
         if cause == "extra_lag" and p["tau3"] > p["tau2"]:
             p["tau2"], p["tau3"] = p["tau3"], p["tau2"]  # lags in series commute; the model labels tau3 the faster
         model = EXTENSIONS[cause]
-        y = _simulate(model, p, cv, 1.0, _substeps(p, 1.0, model.lag_names))
+        y = simulate_output(model, p, cv, 1.0, substeps_for([p[k] for k in model.lag_names if k in p], 1.0))
     assert np.max(np.abs(y - truth_pv)) < TOLERANCE.get(cause, 1e-5)
 
 

@@ -15,7 +15,7 @@ import importlib.util
 import numpy as np
 import pytest
 
-from hotrod_nlp.data import read_log, read_long_log
+from hotrod_nlp.io import read_log, read_long_log
 from hotrod_nlp.errors import LogError
 
 GOOD = "time,CO,PV\n0,10,114\n1,10,114\n2,80,115\n3,80,117\n"

@@ -1,4 +1,4 @@
-"""Declarative models (hotrod_nlp.models): their equations at steady state and their start values."""
+"""Declarative models (hotrod_nlp.ident.models): their equations at steady state and their start values."""
 
 from __future__ import annotations
 
@@ -8,7 +8,7 @@ import casadi as ca
 import pytest
 
 from hotrod_nlp.errors import OptionError
-from hotrod_nlp.models import DEAD_TIME, FOPDT, MODELS, SOPDT, SOPDT3, get_model
+from hotrod_nlp.ident.models import DEAD_TIME, FOPDT, MODELS, SOPDT, SOPDT3, get_model
 
 
 @pytest.mark.parametrize("model", [FOPDT, SOPDT, SOPDT3], ids=lambda m: m.name)

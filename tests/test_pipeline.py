@@ -1,11 +1,11 @@
-"""The pipeline (hotrod_nlp.pipeline.analyse): stages, and the tuned PID checked on the named extension."""
+"""The pipeline (hotrod_nlp.workflows.pipeline.analyse): stages, and the tuned PID checked on the named extension."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from hotrod_nlp.pipeline import analyse
+from hotrod_nlp.workflows.pipeline import analyse
 
 
 @pytest.fixture(scope="module")

@@ -12,7 +12,7 @@ import math
 import numpy as np
 import pytest
 
-from hotrod_nlp.plant import (EFFECT_PARAMETER, EFFECTS, VirtualHotRod, actuator_output, demo_log, demo_plant,
+from problems.plant import (EFFECT_PARAMETER, EFFECTS, VirtualHotRod, actuator_output, demo_log, demo_plant,
                               plant_truth, prbs, simulate_log, simulate_plant, staircase, steady_state, step)
 
 EXACT = dict(noise_sd=0.0, resolution=0.0)

@@ -10,7 +10,7 @@ from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 from hotrod_nlp.errors import OptionError
-from hotrod_nlp.plc import (ideal_to_parallel, ideal_to_series, logix_pid_settings, logix_pide_settings,
+from hotrod_nlp.tuning.plc import (ideal_to_parallel, ideal_to_series, logix_pid_settings, logix_pide_settings,
                             parallel_to_ideal, plc_settings, rs500_gain, rs500_settings, series_to_ideal)
 
 positive = st.floats(min_value=1e-3, max_value=1e3, allow_nan=False, allow_infinity=False)

@@ -11,7 +11,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from hotrod_nlp.plant import EFFECT_PARAMETER, simulate_plant
+from problems.plant import EFFECT_PARAMETER, simulate_plant
 from problems.hidden import CAUSES, EXCITATIONS, hidden_problem, hidden_suite
 from problems.sopdt import sopdt_problem, sopdt_problem_of_length, sopdt_suite
 
@@ -136,7 +136,7 @@ def test_hidden_effects_are_visible_above_the_noise_floor(hidden_set):
 def test_rescaled_gain_keeps_the_final_temperature_plausible():
     # nonlinear_loss / input_nonlinearity: the gain is rescaled so the steady rise at 80 % is the
     # linear base rod's G_base * 80 with G_base = 3.78 * (0.85 .. 1.15) -- i.e. 257 .. 348 °F
-    from hotrod_nlp.plant import actuator_output
+    from problems.plant import actuator_output
 
     for cause in ("nonlinear_loss", "input_nonlinearity"):
         for seed in range(3):
@@ -152,7 +152,7 @@ def test_rescaled_gain_keeps_the_final_temperature_plausible():
             assert 3.78 * 0.85 * 80 - 1e-9 <= rise <= 3.78 * 1.15 * 80 + 1e-9
             # lags in series do not overshoot: the PV never exceeds the steady state at the
             # highest CV of the record (+1 °F for noise and rounding)
-            from hotrod_nlp.plant import steady_state
+            from problems.plant import steady_state
 
             top = steady_state(p.plant, float(actuator_output(p.plant, np.array([p.log.cv.max()]))[0]))
             assert p.log.pv.max() <= top + 1.0 and top < 460
@@ -223,7 +223,7 @@ def test_reference_fit_recovers_a_noise_free_truth():
 def test_reference_fit_of_the_real_log_meets_the_issue_target(hotrod_path):
     # issue 3: the SOPDT (ZOH) fit of Hotrod.txt reaches MSE <= 0.195 with dead time in 19.5-21.5 s
     # (measured by this independent fit: 0.193648 at dead time 20.094 s)
-    from hotrod_nlp.data import read_log
+    from hotrod_nlp.io import read_log
     from problems.sopdt import reference_fit
 
     fit = reference_fit(read_log(hotrod_path))

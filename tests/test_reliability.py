@@ -11,7 +11,7 @@ Documented behaviour (docs/reliability.md):
 - outputs are written atomically and never over an input of the run.
 
 Every case is a small generated log whose truth is known (the analytic SOPDT step response below, or
-the independent simulator :mod:`hotrod_nlp.plant`), so each asserted id follows from how the log was made.
+the independent simulator :mod:`problems.plant`), so each asserted id follows from how the log was made.
 """
 
 from __future__ import annotations
@@ -26,11 +26,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from hotrod_nlp import outputs
+from hotrod_nlp.io import outputs
 from hotrod_nlp.cli import main
-from hotrod_nlp.data import log_from_arrays
+from hotrod_nlp.io import log_from_arrays
 from hotrod_nlp.errors import HotrodError, OptionError
-from hotrod_nlp.plant import VirtualHotRod, simulate_plant, staircase
+from problems.plant import VirtualHotRod, simulate_plant, staircase
 
 #: small plant of the generated logs: lags 30 s and 8 s, dead time 4 s, gain 3.78 °F/% (the worksheet's)
 TAU = (30.0, 8.0)
@@ -204,7 +204,7 @@ def warning_ids(doc) -> list:
 # ---- item 2: solver trouble (library level) ----------------------------------------------------------------
 
 def test_iteration_limit_marks_the_fit_unsuccessful():
-    from hotrod_nlp import shooting
+    from hotrod_nlp.ident import shooting
 
     t, cv, pv = _plant_log(VirtualHotRod(gain=3.0, tau1=30.0, tau2=8.0, dead_time=4.3, ambient=70.0, noise_sd=0.2,
                                          resolution=0.0))
@@ -220,7 +220,7 @@ def test_iteration_limit_marks_the_fit_unsuccessful():
 
 
 def test_equal_lags_are_warned():
-    from hotrod_nlp import shooting
+    from hotrod_nlp.ident import shooting
 
     result = shooting.fit(log_from_arrays(*log_tau_equal()))
     assert result.success
@@ -231,8 +231,8 @@ def test_equal_lags_are_warned():
 
 
 def test_dead_time_at_its_bound_is_warned():
-    from hotrod_nlp import shooting
-    from hotrod_nlp.commands.common import to_jsonable
+    from hotrod_nlp.ident import shooting
+    from hotrod_nlp.io import to_jsonable
 
     result = shooting.fit(log_from_arrays(*log_pv_leads_cv()))
     # truth: dead time -3 s, outside the bound; the fit stops on the bound 0 and says so
@@ -246,7 +246,7 @@ def test_dead_time_at_its_bound_is_warned():
 
 
 def test_short_record_is_not_identifiable():
-    from hotrod_nlp import shooting
+    from hotrod_nlp.ident import shooting
 
     result = shooting.fit(log_from_arrays(*log_short_record()))
     ids = [w[0] for w in result.warnings]
@@ -259,7 +259,7 @@ def test_short_record_is_not_identifiable():
 # ---- item 2 at the CLI: exit codes, one line, no NaN ----------------------------------------------------------
 
 def test_cli_fit_not_converged_exits_3_unless_allowed(tmp_path, capsys, monkeypatch):
-    from hotrod_nlp import shooting
+    from hotrod_nlp.ident import shooting
 
     monkeypatch.setattr(shooting, "fit", functools.partial(shooting.fit, max_iter=2))
     path = _write_log(tmp_path / "steps.csv", *_plant_log(VirtualHotRod(gain=3.0, tau1=30.0, tau2=8.0,
@@ -340,7 +340,7 @@ def test_pipeline_catalogue(tmp_path, capsys, name, builder, extra, status, ids,
 
 def test_clean_log_has_no_data_warnings(tmp_path, capsys):
     # the control case of the catalogue: a clean step test gives none of the data-check ids
-    from hotrod_nlp.checks import CHECK_IDS
+    from hotrod_nlp.diagnosis.checks import CHECK_IDS
 
     path = _write_log(tmp_path / "clean.csv", *log_clean_step())
     status, out, _ = run_cli(capsys, ["fit", path, "--json"])
@@ -453,7 +453,7 @@ def test_write_atomic_refuses_protected_and_links(tmp_path, clean_inputs):
 
 
 def test_reading_a_log_registers_it(tmp_path, clean_inputs):
-    from hotrod_nlp.data import read_log
+    from hotrod_nlp.io import read_log
 
     path = _write_log(tmp_path / "report.md", *log_clean_step())
     read_log(path)

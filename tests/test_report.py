@@ -25,7 +25,7 @@ EXPECTED_PIXELS = {
     "closed_loop": (1000, 650),
     "finding": (600, 320),
 }
-# The residual test ids of hotrod_nlp.residuals.residual_findings (its docstring), each with an evidence plot.
+# The residual test ids of hotrod_nlp.diagnosis.residuals.residual_findings (its docstring), each with an evidence plot.
 FINDING_IDS = ("resolution", "noise", "noise_floor", "autocorrelation", "cross_correlation", "pv_level",
                "cv_level", "direction", "reversals", "trend")
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
@@ -106,8 +106,8 @@ def hotrod_reports(hotrod_log, tmp_path_factory):
     """The pipeline once on Hotrod.txt, written as HTML and as markdown from the same figures."""
     import dataclasses
 
-    from hotrod_nlp.diagnose import diagnose
-    from hotrod_nlp.pipeline import analyse
+    from hotrod_nlp.diagnosis.diagnose import diagnose
+    from hotrod_nlp.workflows.pipeline import analyse
     from hotrod_nlp.report import make_figures, write_report
 
     # The pipeline as hotrod report runs it, except that the diagnosis fits only the best-ranked candidate:
@@ -196,7 +196,7 @@ def test_report_renders_in_headless_chromium(hotrod_reports, tmp_path):
 @pytest.fixture(scope="module")
 def step_log_file(tmp_path_factory):
     """A Hot-Rod-like step test from the virtual plant, as a TSV file like Hotrod.txt."""
-    from hotrod_nlp.plant import demo_step_log
+    from problems.plant import demo_step_log
 
     log, _ = demo_step_log(seed=3)
     path = tmp_path_factory.mktemp("steplog") / "step.txt"

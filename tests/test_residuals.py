@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from hotrod_nlp.residuals import Finding, noise_floor, noise_variance, pv_resolution, residual_findings
+from hotrod_nlp.diagnosis.residuals import Finding, noise_floor, noise_variance, pv_resolution, residual_findings
 
 
 def _by_test(findings):

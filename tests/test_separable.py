@@ -1,4 +1,4 @@
-"""The element-assembled derivatives (hotrod_nlp.separable) against CasADi's own automatic
+"""The element-assembled derivatives (hotrod_nlp.ident.separable) against CasADi's own automatic
 differentiation of the same NLP expressions: they must agree to rounding."""
 
 from __future__ import annotations
@@ -7,10 +7,10 @@ import casadi as ca
 import numpy as np
 import pytest
 
-import hotrod_nlp.separable as separable
-from hotrod_nlp import shooting
-from hotrod_nlp.extensions import NONLINEAR_LOSS
-from hotrod_nlp.models import SOPDT
+import hotrod_nlp.ident.separable as separable
+from hotrod_nlp.ident import shooting
+from hotrod_nlp.diagnosis.extensions import NONLINEAR_LOSS
+from hotrod_nlp.ident.models import SOPDT
 
 
 @pytest.fixture(params=[(SOPDT, "steady", "zoh"), (SOPDT, "free", "linear"), (NONLINEAR_LOSS, "rest", "zoh")],

@@ -1,4 +1,4 @@
-"""The multiple-shooting fit (hotrod_nlp.shooting) against independent truths.
+"""The multiple-shooting fit (hotrod_nlp.ident.shooting) against independent truths.
 
 Truths used here: the issue's Hot Rod targets, the independent least-squares
 reference fit of problems.sopdt (plant's exact simulator, shares no code with
@@ -13,11 +13,11 @@ import json
 import numpy as np
 import pytest
 
-from hotrod_nlp import shooting
-from hotrod_nlp.data import log_from_arrays
+from hotrod_nlp.ident import shooting
+from hotrod_nlp.io import log_from_arrays
 from hotrod_nlp.errors import HotrodError
-from hotrod_nlp.models import FOPDT, SOPDT, SOPDT3
-from hotrod_nlp.plant import VirtualHotRod, simulate_plant, staircase
+from hotrod_nlp.ident.models import FOPDT, SOPDT, SOPDT3
+from problems.plant import VirtualHotRod, simulate_plant, staircase
 
 PARAMS = ("gain", "tau1", "tau2", "dead_time", "ambient")
 

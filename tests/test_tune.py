@@ -9,9 +9,9 @@ import math
 import numpy as np
 import pytest
 
-from hotrod_nlp.closed_loop import PID, compile_plant, sensitivity_peak, simulate
-from hotrod_nlp.models import SOPDT
-from hotrod_nlp.tune import (imc_sopdt_pid, pole_placement_lambda_max, pole_placement_pid, simc_sopdt_pid,
+from hotrod_nlp.tuning.closed_loop import PID, compile_plant, sensitivity_peak, simulate
+from hotrod_nlp.ident.models import SOPDT
+from hotrod_nlp.tuning.tune import (imc_sopdt_pid, pole_placement_lambda_max, pole_placement_pid, simc_sopdt_pid,
                              tune_lambda)
 
 # Close to the Hot Rod's fitted SOPDT (brief's example; seconds, °F, %).

@@ -29,7 +29,7 @@ def add_arguments(parser):
 
 
 def run(args) -> int:
-    from hotrod_nlp.arx import default_search_ranges, fit_arx, search_arx
+    from hotrod_nlp.ident.arx import default_search_ranges, fit_arx, search_arx
     from hotrod_nlp.commands.common import Progress, emit_json, load_log, with_data_warnings
     from hotrod_nlp.errors import OptionError
 

@@ -31,7 +31,7 @@ def add_arguments(parser):
 
 
 def run(args) -> int:
-    from hotrod_nlp.batch import run_batch
+    from hotrod_nlp.workflows.batch import run_batch
     from hotrod_nlp.errors import OptionError
 
     workers = (os.cpu_count() or 1) if args.workers is None else args.workers

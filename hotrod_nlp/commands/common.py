@@ -6,10 +6,11 @@ import json
 import math
 import sys
 
-import numpy as np
+from hotrod_nlp.io import to_jsonable
 
-__all__ = ["add_log_arguments", "load_log", "emit_json", "to_jsonable", "Progress", "add_output_arguments",
+__all__ = ["add_log_arguments", "load_log", "emit_json", "Progress", "add_output_arguments",
            "with_data_warnings"]
+
 
 
 def _column(value):
@@ -51,9 +52,9 @@ def add_output_arguments(parser):
 
 
 def load_log(args):
-    from hotrod_nlp.data import read_log
+    from hotrod_nlp.io import read_log
 
-    from hotrod_nlp.outputs import register_input
+    from hotrod_nlp.io import register_input
 
     register_input(args.log)  # outputs are never written over the input
     return read_log(args.log, time=args.time, cv=args.cv, pv=args.pv, resample=args.resample,
@@ -63,13 +64,13 @@ def load_log(args):
 
 
 def with_data_warnings(out: dict, log) -> dict:
-    """Add the data checks of :func:`hotrod_nlp.checks.check_log` to ``out["warnings"]``.
+    """Add the data checks of :func:`hotrod_nlp.diagnosis.checks.check_log` to ``out["warnings"]``.
 
     Every entry of the ``warnings`` list has the keys ``id``, ``severity`` and ``text``
     (docs/data.md lists the data-check ids; docs/cli.md the fit's).  Loader notes (what the
     loader repaired or resampled) go to ``out["log_notes"]``.
     """
-    from hotrod_nlp.checks import check_log
+    from hotrod_nlp.diagnosis.checks import check_log
 
     warnings = [dict(w, severity=w.get("severity", "warning")) for w in out.get("warnings", [])
                 if isinstance(w, dict)]
@@ -78,32 +79,6 @@ def with_data_warnings(out: dict, log) -> dict:
     out["warnings"] = warnings
     out["log_notes"] = list(getattr(log, "notes", ()) or ())
     return out
-
-
-def to_jsonable(obj):
-    """Convert numpy types and dataclasses to JSON values; NaN and inf become null.
-
-    No non-finite number ever reaches the output: JSON has no NaN, and a NaN
-    printed as a number is a silent wrong result.
-    """
-    if isinstance(obj, dict):
-        return {str(k): to_jsonable(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [to_jsonable(v) for v in obj]
-    if isinstance(obj, np.ndarray):
-        return [to_jsonable(v) for v in obj.tolist()]
-    if isinstance(obj, (bool, np.bool_)):
-        return bool(obj)
-    if isinstance(obj, (int, np.integer)):
-        return int(obj)
-    if isinstance(obj, (float, np.floating)):
-        value = float(obj)
-        return value if math.isfinite(value) else None
-    if obj is None or isinstance(obj, str):
-        return obj
-    if hasattr(obj, "to_dict"):
-        return to_jsonable(obj.to_dict())
-    return str(obj)
 
 
 def emit_json(obj, stream=None):

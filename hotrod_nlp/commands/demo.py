@@ -1,6 +1,6 @@
 """``hotrod demo``: the whole pipeline on the embedded virtual hot rod, its report written to a folder.
 
-The virtual hot rod (:func:`hotrod_nlp.plant.demo_log`) hides an effect the
+The virtual hot rod (:func:`problems.plant.demo_log`) hides an effect the
 SOPDT cannot represent; the demo runs the seed worksheet method, the automated
 ARX search, the multiple-shooting fit, the diagnosis and the tuning, writes the
 report (``hotrod report``'s) and prints a short summary: the hidden effect,
@@ -29,7 +29,7 @@ def add_arguments(parser):
 def demo_summary(analysis, truth, report, seconds) -> dict:
     """The demo's result as a dict (its JSON): truth, diagnosis, fit, PID, RS500, report, seconds."""
     fit, d, t = analysis.fit, analysis.diagnosis, analysis.tuning
-    from hotrod_nlp.plant import EFFECT_PARAMETER
+    from problems.plant import EFFECT_PARAMETER
 
     effect = truth["effect"]
     out = {
@@ -102,7 +102,7 @@ def _text(s) -> str:
 
 def run(args) -> int:
     from hotrod_nlp.commands.report import run_report
-    from hotrod_nlp.plant import demo_log
+    from problems.plant import demo_log
 
     t0 = _time.perf_counter()
     progress = Progress(quiet=args.quiet or args.json, prefix="hotrod demo")

@@ -31,7 +31,7 @@ def add_arguments(parser):
 
 
 def run(args) -> int:
-    from hotrod_nlp.diagnose import diagnose
+    from hotrod_nlp.diagnosis.diagnose import diagnose
     from hotrod_nlp.errors import OptionError
 
     causes = _causes(args.causes)

@@ -24,8 +24,8 @@ def add_arguments(parser):
 
 
 def run(args) -> int:
-    from hotrod_nlp.models import get_model
-    from hotrod_nlp.shooting import fit
+    from hotrod_nlp.ident.models import get_model
+    from hotrod_nlp.ident.shooting import fit
 
     log = load_log(args)
     progress = Progress(quiet=args.quiet or args.json)

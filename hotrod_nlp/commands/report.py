@@ -36,7 +36,7 @@ def add_arguments(parser):
 def run_report(args, log, progress, title=None):
     """Run the pipeline on ``log`` and write the report; returns ``(analysis, report)``."""
     from hotrod_nlp.errors import OptionError
-    from hotrod_nlp.pipeline import analyse
+    from hotrod_nlp.workflows.pipeline import analyse
     from hotrod_nlp.report import check_output, write_report
 
     check_output(args.output, args.format)

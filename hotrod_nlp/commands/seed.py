@@ -23,7 +23,7 @@ def add_arguments(parser):
 
 
 def run(args) -> int:
-    from hotrod_nlp.arx import seed_worksheet
+    from hotrod_nlp.ident.arx import seed_worksheet
     from hotrod_nlp.commands.common import Progress, emit_json, load_log, with_data_warnings
 
     progress = Progress(args.quiet or args.json)

@@ -7,17 +7,20 @@ error (bad log or option, failed fit).
 
 from __future__ import annotations
 
-import math
+from hotrod_nlp.commands.common import (Progress, add_log_arguments, add_output_arguments, emit_json, load_log,
+                                        with_data_warnings)
+from hotrod_nlp.errors import FitError, OptionError
+from hotrod_nlp.ident import shooting
+from hotrod_nlp.ident.models import MODELS, get_model
+from hotrod_nlp.tuning.plc import plc_settings
+from hotrod_nlp.tuning.tune import default_targets, tune_lambda
 
-__all__ = ["add_arguments", "run", "default_targets"]
+__all__ = ["add_arguments", "run"]
 
 _SECONDS_PER = {"s": 1.0, "sec": 1.0, "seconds": 1.0, "ms": 1e-3, "min": 60.0, "minutes": 60.0, "h": 3600.0}
 
 
 def add_arguments(parser):
-    from hotrod_nlp.commands.common import add_log_arguments, add_output_arguments
-    from hotrod_nlp.models import MODELS
-
     add_log_arguments(parser)
     parser.add_argument("--model", default="sopdt", choices=sorted(MODELS), help="model to fit and tune on (default sopdt)")
     parser.add_argument("--setpoint", type=float, default=None, metavar="SP",
@@ -40,27 +43,7 @@ def add_arguments(parser):
     add_output_arguments(parser)
 
 
-def default_targets(log) -> tuple[float, float]:
-    """``(start_pv, setpoint)``: the initial steady PV (mean before the first CV move) and
-    start + half the PV range, rounded to a tenth of the range's decade (114 -> 250 for the Hot Rod)."""
-    import numpy as np
-
-    cv, pv = np.asarray(log.cv), np.asarray(log.pv)
-    moved = np.nonzero(np.abs(cv - cv[0]) > 1e-9)[0]
-    start = float(np.mean(pv[: max(int(moved[0]) if moved.size else 1, 1)]))
-    span = float(np.ptp(pv))
-    if span <= 0:
-        return start, start
-    step = 10.0 ** (math.floor(math.log10(span)) - 1)
-    sign = 1.0 if pv[-1] >= start else -1.0
-    return start, round((start + sign * span / 2) / step) * step
-
-
 def run(args) -> int:
-    from hotrod_nlp.commands.common import Progress, emit_json, load_log, with_data_warnings
-    from hotrod_nlp.errors import FitError, OptionError
-    from hotrod_nlp.models import get_model
-
     progress = Progress(args.quiet or args.json)
     if not args.update > 0:
         raise OptionError(f"--update must be > 0 seconds, not {args.update:g}")
@@ -76,8 +59,6 @@ def run(args) -> int:
     time_unit_s = _SECONDS_PER[unit]
     model = get_model(args.model)
 
-    from hotrod_nlp import shooting
-
     progress(f"fitting {model.name} to {log.source} ({log.n} samples)")
     fit = shooting.fit(log, model)
     if not fit.success:
@@ -88,9 +69,6 @@ def run(args) -> int:
     setpoint = target if args.setpoint is None else args.setpoint
     if setpoint == start:
         raise OptionError(f"setpoint {setpoint:g} equals the start PV (fix: give --setpoint)")
-
-    from hotrod_nlp.plc import plc_settings
-    from hotrod_nlp.tune import tune_lambda
 
     progress(f"tuning lambda for the setpoint step {start:g} -> {setpoint:g}")
     result = tune_lambda(model, fit.params, setpoint=setpoint, start_pv=start, cv_limits=(lo, hi),

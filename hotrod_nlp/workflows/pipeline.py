@@ -51,7 +51,7 @@ def analyse(log, *, model=None, seed=True, diagnose=True, tune=True, setpoint=No
     (default: the diagnosis module's own default).
     """
     from hotrod_nlp.errors import HotrodError
-    from hotrod_nlp.models import SOPDT
+    from hotrod_nlp.ident.models import SOPDT
 
     model = SOPDT if model is None else model
     say = progress or (lambda message: None)
@@ -67,7 +67,9 @@ def analyse(log, *, model=None, seed=True, diagnose=True, tune=True, setpoint=No
         finally:
             out["seconds"][name] = _time.perf_counter() - t0
 
-    from hotrod_nlp import arx, checks, shooting
+    from hotrod_nlp.ident import arx
+    from hotrod_nlp.diagnosis import checks
+    from hotrod_nlp.ident import shooting
 
     out["checks"] = stage("checks", lambda: tuple(checks.check_log(log))) or ()
     if seed:
@@ -84,15 +86,14 @@ def analyse(log, *, model=None, seed=True, diagnose=True, tune=True, setpoint=No
         out["errors"]["fit"] = f"the {model.name} fit did not converge ({fit.solver.status})"
     fit_ok = fit is not None and fit.success
     if diagnose and fit_ok:
-        from hotrod_nlp import diagnose as diagnose_mod
+        from hotrod_nlp.diagnosis import diagnose as diagnose_mod
 
         say("diagnosis: residual tests and candidate extensions")
         limit = {} if max_fits is None else {"max_fits": int(max_fits)}
         out["diagnosis"] = stage("diagnosis", lambda: diagnose_mod.diagnose(log, baseline=fit, progress=say, **limit))
     if tune and fit_ok:
-        from hotrod_nlp.commands.tune import default_targets
-        from hotrod_nlp.plc import plc_settings
-        from hotrod_nlp.tune import tune_lambda
+        from hotrod_nlp.tuning.plc import plc_settings
+        from hotrod_nlp.tuning.tune import default_targets, tune_lambda
 
         start_default, target_default = default_targets(log)
         sp0 = start_default if start_pv is None else start_pv
@@ -116,8 +117,8 @@ def analyse(log, *, model=None, seed=True, diagnose=True, tune=True, setpoint=No
 
 def _loop_on_extension(diagnosis, pid, start_pv, setpoint, update, cv_limits):
     """Setpoint step of the tuned PID on the diagnosis' named extension (times in seconds)."""
-    from hotrod_nlp.closed_loop import PID, compile_plant, setpoint_step
-    from hotrod_nlp.extensions import EXTENSIONS
+    from hotrod_nlp.tuning.closed_loop import PID, compile_plant, setpoint_step
+    from hotrod_nlp.diagnosis.extensions import EXTENSIONS
 
     plant = compile_plant(EXTENSIONS[diagnosis.cause], diagnosis.candidate(diagnosis.cause).params)
     controller = PID(kc=pid.kc, ti=pid.ti_min * 60.0, td=pid.td_min * 60.0, update=update, cv_limits=tuple(cv_limits))

@@ -44,7 +44,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from hotrod_nlp.errors import FitError, LogError, OptionError
-from hotrod_nlp.data import require_excitation, require_rows
+from hotrod_nlp.io import require_excitation, require_rows
 
 __all__ = [
     "ArxResult", "ArxCandidate", "ArxSearch", "WorksheetResult",
@@ -449,7 +449,7 @@ def fit_arx(log, T: int, d: int, *, fallback: bool = True, gain_sign: float = 1.
 
     Parameters
     ----------
-    log : hotrod_nlp.data.Log
+    log : hotrod_nlp.io.Log
     T, d : int
         Decimation (>= 1) and PV shift (>= 0), in samples; :class:`OptionError`
         when out of the range the log supports.
@@ -629,7 +629,7 @@ class WorksheetResult:
         the worksheet is reproduced as written, ``arx.physical`` says whether it holds).
     lam : float
         Closed-loop time constant, minutes.
-    pid : hotrod_nlp.tune.PolePlacement
+    pid : hotrod_nlp.tuning.tune.PolePlacement
         K in %/PV unit, ``ti``/``td`` in minutes; ``pid.lambda_max`` is
         :math:`3\\tau_0\\tau_1/(\\tau_0+\\tau_1)` in minutes.
     tau_min : tuple
@@ -655,7 +655,7 @@ class WorksheetResult:
         steps (= log samples when ``update`` is the sample period); ``best_delay_1s``
         minimises it -- the dead time the 1 s simulation needed.
     rs500_kc : float
-        :func:`hotrod_nlp.plc.rs500_gain` of K with ``input_span``.
+        :func:`hotrod_nlp.tuning.plc.rs500_gain` of K with ``input_span``.
     """
 
     arx: ArxResult
@@ -760,8 +760,8 @@ def seed_worksheet(log, T: int = 19, d: int = 12, lam: float = 1.0, update: floa
     Hotrod.txt, as the worksheet's ``N`` with its 1 s sample time); every delay
     in ``ise_1s_by_delay`` is scored over those same samples so the numbers compare.
     """
-    from hotrod_nlp.plc import rs500_gain
-    from hotrod_nlp.tune import pole_placement_pid
+    from hotrod_nlp.tuning.plc import rs500_gain
+    from hotrod_nlp.tuning.tune import pole_placement_pid
 
     arx = fit_arx(log, T, d, fallback=False)
     if not arx.physical:

@@ -140,7 +140,7 @@ def check_log(log, *, tau=None, cv_limits=(0.0, 100.0)) -> tuple:
 
     Parameters
     ----------
-    log : hotrod_nlp.data.Log
+    log : hotrod_nlp.io.Log
     tau : float, optional
         Dominant time constant in seconds, if known (e.g. from a previous fit);
         otherwise record_too_short estimates it crudely as the 63 % rise time

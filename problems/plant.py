@@ -2,7 +2,7 @@ r"""The virtual hot rod: a heater/sensor plant with dead time, one optional hidd
 
 This simulator is the independent truth for the tests of the fitting and
 diagnosis code, so it deliberately shares no code with
-:mod:`hotrod_nlp.models` or :mod:`hotrod_nlp.shooting`: it integrates with
+:mod:`hotrod_nlp.ident.models` or :mod:`hotrod_nlp.ident.shooting`: it integrates with
 SciPy, exactly.
 
 Physics (states in absolute °F, CV ``u`` in %, held between samples)::
@@ -518,11 +518,11 @@ def simulate_plant(plant: VirtualHotRod, time, cv, *, rng=None, method: str = "a
 def simulate_log(plant: VirtualHotRod, cv, *, time=None, rng=None, source: str = "virtual hot rod"):
     """Simulate a trend log: returns ``(log, truth)``.
 
-    ``log`` is a :class:`hotrod_nlp.data.Log` (columns ``time``, ``CO``, ``PV``;
+    ``log`` is a :class:`hotrod_nlp.io.Log` (columns ``time``, ``CO``, ``PV``;
     units s, %, °F); ``truth`` is :func:`plant_truth` with the log's sample period.
     ``time`` defaults to ``arange(len(cv)) * plant.sample_period``.
     """
-    from hotrod_nlp.data import log_from_arrays
+    from hotrod_nlp.io import log_from_arrays
 
     cv = np.asarray(cv, dtype=float)
     if time is None:

@@ -1,8 +1,8 @@
 r"""Declarative extensions of the SOPDT, one per cause id of the diagnosis.
 
-Each extension is the heater/sensor SOPDT of :mod:`hotrod_nlp.models` plus
+Each extension is the heater/sensor SOPDT of :mod:`hotrod_nlp.ident.models` plus
 exactly one physical effect, with the effect's parameter named as in the
-virtual plant (:mod:`hotrod_nlp.plant`), so a fitted effect compares directly
+virtual plant (:mod:`problems.plant`), so a fitted effect compares directly
 with the truth of a generated problem.  With ``u`` the delayed CV, ``Ta`` the
 ambient, ``G`` the gain:
 
@@ -57,7 +57,7 @@ from __future__ import annotations
 import casadi as ca
 import numpy as np
 
-from hotrod_nlp.models import SOPDT, Model, Parameter
+from hotrod_nlp.ident.models import SOPDT, Model, Parameter
 
 __all__ = [
     "EXTENSIONS",
@@ -87,7 +87,7 @@ MIN_LAG_FRACTION = 0.1
 
 #: Cause id -> name of its effect parameter: one table for the virtual plant's hidden effects and
 #: the diagnosis' extensions, so a fitted effect parameter compares directly with the truth.
-from hotrod_nlp.plant import EFFECT_PARAMETER, play_operator  # noqa: E402,F401  (plant imports only numpy)
+from problems.plant import EFFECT_PARAMETER, play_operator  # noqa: E402,F401  (plant imports only numpy)
 
 #: Every cause id the diagnosis can name (``"none"``: the SOPDT explains the data).
 CAUSES = tuple(EFFECT_PARAMETER) + ("none",)

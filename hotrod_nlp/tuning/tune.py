@@ -27,7 +27,8 @@ import numpy as np
 
 from hotrod_nlp.errors import OptionError
 
-__all__ = ["PolePlacement", "pole_placement_pid", "pole_placement_lambda_max",
+__all__ = [
+    "default_targets","PolePlacement", "pole_placement_pid", "pole_placement_lambda_max",
            "PIDSettings", "Candidate", "TuneResult", "tune_lambda", "imc_sopdt_pid", "simc_sopdt_pid",
            "sopdt_view", "CONSTRAINTS"]
 
@@ -97,7 +98,7 @@ class Candidate:
     name: str
     lambda_min: float | None
     pid: PIDSettings
-    closed_loop: object  # hotrod_nlp.closed_loop.ClosedLoopResult
+    closed_loop: object  # hotrod_nlp.tuning.closed_loop.ClosedLoopResult
     ms: float
     margins: Mapping[str, float]
     violates: tuple[str, ...]
@@ -266,10 +267,10 @@ def simc_sopdt_pid(gain: float, tau1: float, tau2: float, dead_time: float,
 
         K_c' = \frac{\tau_1}{G(t_c+\theta)},\quad T_i' = \min(\tau_1, 4(t_c+\theta)),\quad T_d' = \tau_2,
 
-    converted to ideal form by :func:`hotrod_nlp.plc.series_to_ideal`.
+    converted to ideal form by :func:`hotrod_nlp.tuning.plc.series_to_ideal`.
     Returns ``(kc, ti, td, tc)``.
     """
-    from hotrod_nlp.plc import series_to_ideal
+    from hotrod_nlp.tuning.plc import series_to_ideal
 
     t1, t2 = max(tau1, tau2), min(tau1, tau2)
     if tc is None:
@@ -292,7 +293,7 @@ def tune_lambda(model, params: Mapping[str, float], *, setpoint: float, start_pv
     For each :math:`\lambda` the worksheet's formulas
     (:func:`pole_placement_pid`, on the model's gain, :math:`\tau_1,\tau_2` in
     minutes) give :math:`K_c, T_i, T_d`; the loop is simulated for the setpoint
-    step ``start_pv -> setpoint`` (:mod:`hotrod_nlp.closed_loop`) and the
+    step ``start_pv -> setpoint`` (:mod:`hotrod_nlp.tuning.closed_loop`) and the
     objective (IAE, or ITAE) minimised over
     :math:`\lambda \in [\text{ratio}\,\lambda_{max}, \lambda_{max}]` subject to
 
@@ -319,7 +320,7 @@ def tune_lambda(model, params: Mapping[str, float], *, setpoint: float, start_pv
 
     from scipy.optimize import minimize_scalar
 
-    from hotrod_nlp import closed_loop as cl
+    from hotrod_nlp.tuning import closed_loop as cl
 
     clock = _time.perf_counter()
     if objective not in ("iae", "itae"):
@@ -455,3 +456,17 @@ def tune_lambda(model, params: Mapping[str, float], *, setpoint: float, start_pv
         setpoint=float(setpoint), start_pv=float(start_pv), update=upd, time_unit_s=time_unit_s,
         sopdt={"gain": gain, "tau1_min": tau1_min, "tau2_min": tau2_min, "dead_time_min": plant.dead_time * to_min},
         evaluations=evaluations[0], seconds=_time.perf_counter() - clock)
+
+
+def default_targets(log) -> tuple[float, float]:
+    """``(start_pv, setpoint)``: the initial steady PV (mean before the first CV move) and
+    start + half the PV range, rounded to a tenth of the range's decade (114 -> 250 for the Hot Rod)."""
+    cv, pv = np.asarray(log.cv), np.asarray(log.pv)
+    moved = np.nonzero(np.abs(cv - cv[0]) > 1e-9)[0]
+    start = float(np.mean(pv[: max(int(moved[0]) if moved.size else 1, 1)]))
+    span = float(np.ptp(pv))
+    if span <= 0:
+        return start, start
+    step = 10.0 ** (math.floor(math.log10(span)) - 1)
+    sign = 1.0 if pv[-1] >= start else -1.0
+    return start, round((start + sign * span / 2) / step) * step

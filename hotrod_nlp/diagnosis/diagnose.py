@@ -2,12 +2,12 @@ r"""Diagnosis: what the SOPDT gets wrong, the named physical cause, the extended
 
 Steps (``diagnose``):
 
-1. **Baseline.** The SOPDT fit by multiple shooting (:func:`hotrod_nlp.shooting.fit`)
+1. **Baseline.** The SOPDT fit by multiple shooting (:func:`hotrod_nlp.ident.shooting.fit`)
    unless one is given; residual tests on its simulation error
-   (:func:`hotrod_nlp.residuals.residual_findings`) and the noise floor
+   (:func:`hotrod_nlp.diagnosis.residuals.residual_findings`) and the noise floor
    :math:`\max(\hat\sigma^2, q^2/12)`.
 2. **Cheap ranking** (no NLP): every candidate extension of
-   :mod:`hotrod_nlp.extensions` is simulated at the baseline parameters for a few
+   :mod:`hotrod_nlp.diagnosis.extensions` is simulated at the baseline parameters for a few
    trial magnitudes of its effect; the baseline error :math:`e` is regressed
    on the baseline's own parameter sensitivities :math:`J` (finite differences)
    plus the effect's signature :math:`d_j = y_\mathrm{ext}(\theta_j) - y_\mathrm{base}`
@@ -52,9 +52,10 @@ from typing import Callable
 
 import numpy as np
 
-from hotrod_nlp.extensions import EFFECT_PARAMETER, EXTENSIONS, effect_start, play_operator
-from hotrod_nlp.models import DEAD_TIME, SOPDT
-from hotrod_nlp.residuals import STRUCTURE_FACTOR, Finding, noise_floor, residual_findings
+from hotrod_nlp.diagnosis.extensions import EFFECT_PARAMETER, EXTENSIONS, effect_start, play_operator
+from hotrod_nlp.ident.integrate import simulate_output, substeps_for
+from hotrod_nlp.ident.models import DEAD_TIME, SOPDT
+from hotrod_nlp.diagnosis.residuals import STRUCTURE_FACTOR, Finding, noise_floor, residual_findings
 
 __all__ = [
     "ALL",
@@ -218,66 +219,6 @@ def _fmt(x):
 
 # ----------------------------------------------------------------------------- simulation (no NLP)
 
-_SIMULATORS: dict = {}
-
-
-def _simulator(model, n, substeps):
-    """The interval map of ``model`` (same ZOH two-piece RK4 split as the shooting transcription),
-    accumulated over ``n - 1`` intervals; cached per (model, n, substeps).  Costs no NLP build."""
-    import casadi as ca
-
-    from hotrod_nlp.shooting import _rk4_piece
-
-    key = (model, n, substeps)
-    if key not in _SIMULATORS:
-        nx, npar = len(model.states), len(model.parameters)
-        x, p = ca.SX.sym("x", nx), ca.SX.sym("p", npar)
-        phi, ua, ub, tk, h = (ca.SX.sym(s) for s in ("phi", "ua", "ub", "tk", "h"))
-        pd = {name: p[i] for i, name in enumerate(model.parameter_names)}
-        x_mid = _rk4_piece(model.rhs, x, ua, ua, pd, tk, phi * h, substeps)
-        x_end = _rk4_piece(model.rhs, x_mid, ub, ub, pd, tk + phi * h, (1 - phi) * h, substeps)
-        F = ca.Function("F", [x, p, phi, ua, ub, tk, h], [x_end])
-        u0 = ca.SX.sym("u0")
-        r = ca.vertcat(*model.rhs(ca.vertsplit(x), u0, pd, 0.0))
-        newton = ca.Function("newton", [x, u0, p], [r, ca.jacobian(r, x)])
-        y = ca.Function("y", [x, p], [model.y(ca.vertsplit(x), pd)])
-        _SIMULATORS[key] = (F.mapaccum("sim", n - 1), newton, y.map(n))
-    return _SIMULATORS[key]
-
-
-def _simulate(model, params, cv, h, substeps):
-    """Simulated PV of ``model`` at ``params`` (dead time included), steady state at cv[0]."""
-    import casadi as ca
-
-    n = len(cv)
-    sim, newton, y = _simulator(model, n, substeps)
-    pvec = np.array([params[k] for k in model.parameter_names], float)
-    delay = params[DEAD_TIME] / h
-    m = int(math.floor(delay + 1e-12))
-    phi = delay - m
-    x = np.full(len(model.states), params.get("ambient", 0.0) + params.get("gain", 0.0) * cv[0])
-    for _ in range(30):
-        r, jac = newton(x, cv[0], pvec)
-        try:
-            step = np.linalg.solve(np.array(jac), -np.array(r).ravel())
-        except np.linalg.LinAlgError:
-            break
-        x = x + step
-        if np.max(np.abs(step)) < 1e-10 * (1 + np.max(np.abs(x))):
-            break
-    k = np.arange(n - 1)
-    idx = lambda j: cv[np.clip(j, 0, n - 1)]  # noqa: E731 - pre-history held at cv[0]
-    X = sim(x, ca.repmat(pvec, 1, n - 1), ca.repmat(phi, 1, n - 1), idx(k - m - 1)[None, :],
-            idx(k - m)[None, :], (h * k)[None, :], ca.repmat(h, 1, n - 1))
-    X = np.hstack([x.reshape(-1, 1), np.array(X)])
-    return np.array(y(X, ca.repmat(pvec, 1, n))).ravel()
-
-
-def _substeps(params, h, lag_names=("tau1", "tau2")):
-    lags = [params[k] for k in lag_names if k in params]
-    return int(min(8, max(1, math.ceil(2 * h / max(min(lags), 1e-9)))))
-
-
 def _trials(cause, bp, cv, duration):
     """Trial magnitudes of the effect for the cheap ranking (physically plausible spans)."""
     lo, hi = float(np.min(cv)), float(np.max(cv))
@@ -304,8 +245,8 @@ def rank_candidates(log, baseline, causes=ALL):
     cv, pv = np.asarray(log.cv, float), np.asarray(log.pv, float)
     h = float(log.sample_period)
     bp = dict(baseline.params)
-    sub = _substeps(bp, h)
-    y0 = _simulate(SOPDT, bp, cv, h, sub)
+    sub = substeps_for([bp[k] for k in SOPDT.lag_names], h)
+    y0 = simulate_output(SOPDT, bp, cv, h, sub)
     e = pv - baseline.fitted
     # baseline sensitivities by central differences (a Gauss-Newton step absorbs what the SOPDT can refit)
     cols = []
@@ -314,7 +255,7 @@ def rank_candidates(log, baseline, causes=ALL):
         up, dn = dict(bp), dict(bp)
         up[name] += step
         dn[name] -= step
-        cols.append((_simulate(SOPDT, up, cv, h, sub) - _simulate(SOPDT, dn, cv, h, sub)) / (2 * step))
+        cols.append((simulate_output(SOPDT, up, cv, h, sub) - simulate_output(SOPDT, dn, cv, h, sub)) / (2 * step))
     J = np.column_stack(cols)
     Q, _ = np.linalg.qr(J / np.maximum(np.linalg.norm(J, axis=0), 1e-300))
     e_perp = e - Q @ (Q.T @ e)
@@ -325,11 +266,11 @@ def rank_candidates(log, baseline, causes=ALL):
         best = 1.0
         for theta in _trials(cause, bp, cv, duration):
             if cause == "backlash":
-                y = _simulate(SOPDT, bp, play_operator(cv, theta), h, sub)
+                y = simulate_output(SOPDT, bp, play_operator(cv, theta), h, sub)
             else:
                 model = EXTENSIONS[cause]
                 p = {**bp, EFFECT_PARAMETER[cause]: theta}
-                y = _simulate(model, p, cv, h, _substeps(p, h, model.lag_names))
+                y = simulate_output(model, p, cv, h, substeps_for([p[k] for k in model.lag_names if k in p], h))
             d = y - y0
             if not np.all(np.isfinite(d)):
                 continue
@@ -354,7 +295,7 @@ def _aic(mse, n, k):
 
 
 def _shifted_log(log, cv):
-    from hotrod_nlp.data import log_from_arrays
+    from hotrod_nlp.io import log_from_arrays
 
     return log_from_arrays(log.time, cv, log.pv, names=log.names, units=dict(log.units), source=log.source)
 
@@ -363,7 +304,7 @@ def _fit_backlash(log, start, weights, progress, bounds=None, stderr=True):
     """Outer bounded search on the backlash width; each evaluation re-solves the cached SOPDT NLP."""
     from scipy.optimize import minimize_scalar
 
-    from hotrod_nlp.shooting import fit
+    from hotrod_nlp.ident.shooting import fit
 
     cv = np.asarray(log.cv, float)
     span = float(np.ptp(cv)) or 1.0
@@ -407,7 +348,7 @@ def _fit_backlash(log, start, weights, progress, bounds=None, stderr=True):
 
 def fit_candidate(log, cause, baseline_params, *, weights=None, progress=None):
     """Fit one extension, started from the baseline parameters; returns ``(fit_result, params, stderr)``."""
-    from hotrod_nlp.shooting import fit
+    from hotrod_nlp.ident.shooting import fit
 
     if cause == "backlash":
         return _fit_backlash(log, baseline_params, weights, progress, stderr=weights is None)
@@ -429,7 +370,7 @@ def _validation(log, cause, full_params, progress, full_fit=None):
     from the full-record solution (``full_fit``) with its integer delay kept (the fraction is
     refitted): the fold fits start next to their optimum instead of from scratch.
     """
-    from hotrod_nlp.shooting import fit
+    from hotrod_nlp.ident.shooting import fit
 
     n = log.n
     half = n // 2
@@ -479,7 +420,7 @@ def diagnose(log, *, baseline=None, causes=ALL, progress: Callable[[str], None] 
 
     Parameters
     ----------
-    log : hotrod_nlp.data.Log
+    log : hotrod_nlp.io.Log
     baseline : FitResult, optional
         The SOPDT fit of ``log``; fitted here when not given.
     causes : iterable of str
@@ -496,7 +437,7 @@ def diagnose(log, *, baseline=None, causes=ALL, progress: Callable[[str], None] 
     Diagnosis
     """
     from hotrod_nlp.errors import OptionError
-    from hotrod_nlp.shooting import fit
+    from hotrod_nlp.ident.shooting import fit
 
     t0 = _time.perf_counter()
     causes = tuple(causes)

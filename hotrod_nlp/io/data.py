@@ -1024,7 +1024,7 @@ def _finish(table, t, cv, pv, names, units, notes, opts):
 
 
 def _segments(path, time, cv, pv, opts: _Options):
-    from hotrod_nlp.outputs import register_input
+    from hotrod_nlp.io.outputs import register_input
 
     _check_options(opts, str(path))
     table = _read_table(path, opts)
@@ -1232,7 +1232,7 @@ def read_long_log(path, cv_tag, pv_tag, *, tag=None, time=None, value=None, **op
     **options
         As for :func:`read_log` (``time_unit``, ``resample``, ``max_gap``, masking, ...).
     """
-    from hotrod_nlp.outputs import register_input
+    from hotrod_nlp.io.outputs import register_input
 
     opts = _Options(**{**_Options().__dict__, **options})
     _check_options(opts, str(path))

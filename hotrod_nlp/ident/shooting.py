@@ -1,6 +1,6 @@
 r"""Multiple-shooting transcription of a delayed continuous-time model, solved by IPOPT.
 
-The fit minimises the simulation error of a :class:`hotrod_nlp.models.Model`
+The fit minimises the simulation error of a :class:`hotrod_nlp.ident.models.Model`
 against every logged sample:
 
 .. math::
@@ -56,7 +56,8 @@ import casadi as ca
 import numpy as np
 
 from hotrod_nlp.errors import FitError, OptionError
-from hotrod_nlp.models import DEAD_TIME, SOPDT, Model
+from hotrod_nlp.ident.integrate import rk4_piece, substeps_for
+from hotrod_nlp.ident.models import DEAD_TIME, SOPDT, Model
 
 __all__ = [
     "cached_problems",
@@ -77,29 +78,6 @@ TAU_EQUAL_RTOL = 0.05          # |tau1 - tau2| / tau1 below this (or below 3 sta
 HIGH_CORRELATION = 0.95        # |corr| above this: parameters trade off
 SETTLE_FACTOR = 3.0            # record after last CV change shorter than 3 x (sum of lags)
 PHI_AT_BOUND = 1e-4            # a dead-time fraction this close to 0 or 1 is at its bound (interior point)
-
-
-def _rk4_piece(rhs, x, u_start, u_end, p, t0, duration, substeps):
-    """Integrate over one piece of an interval with the input linear from u_start to u_end.
-
-    The input is parametrised by the fraction s of the piece, so a piece of zero
-    length (phi = 0 or 1) is simply the identity: no division by the length.
-    """
-    step = duration / substeps
-    for j in range(substeps):
-        s0 = j / substeps
-        ds = 1.0 / substeps
-
-        def f(xx, s):
-            u = u_start + (u_end - u_start) * s
-            return ca.vertcat(*rhs(ca.vertsplit(xx), u, p, t0 + s * duration))
-
-        k1 = f(x, s0)
-        k2 = f(x + 0.5 * step * k1, s0 + 0.5 * ds)
-        k3 = f(x + 0.5 * step * k2, s0 + 0.5 * ds)
-        k4 = f(x + step * k3, s0 + ds)
-        x = x + step / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4)
-    return x
 
 
 @dataclass(frozen=True)
@@ -169,14 +147,14 @@ class ShootingProblem:
         first, second = phi * h, (1 - phi) * h
         if self.hold == "zoh":
             # piece 1: input of sample k-m-1 for phi*h, piece 2: sample k-m for the rest
-            x_mid = _rk4_piece(model.rhs, x, ua, ua, pd, tk, first, self.substeps)
-            x_end = _rk4_piece(model.rhs, x_mid, ub, ub, pd, tk + first, second, self.substeps)
+            x_mid = rk4_piece(model.rhs, x, ua, ua, pd, tk, first, self.substeps)
+            x_end = rk4_piece(model.rhs, x_mid, ub, ub, pd, tk + first, second, self.substeps)
         else:
             # linear interpolation: the delayed input is linear on each piece, breakpoint at sample k-m
             u_mid_a = ua + (1 - phi) * (ub - ua)
             u_mid_c = ub + (1 - phi) * (uc - ub)
-            x_mid = _rk4_piece(model.rhs, x, u_mid_a, ub, pd, tk, first, self.substeps)
-            x_end = _rk4_piece(model.rhs, x_mid, ub, u_mid_c, pd, tk + first, second, self.substeps)
+            x_mid = rk4_piece(model.rhs, x, u_mid_a, ub, pd, tk, first, self.substeps)
+            x_end = rk4_piece(model.rhs, x_mid, ub, u_mid_c, pd, tk + first, second, self.substeps)
         self.F = ca.Function("F", [x, p, phi, ua, ub, uc, tk, h], [x_end])
         u0 = ca.SX.sym("u0")
         self.rhs_fn = ca.Function("rhs", [x, u0, p, tk], [ca.vertcat(*model.rhs(ca.vertsplit(x), u0, pd, tk))])
@@ -194,7 +172,7 @@ class ShootingProblem:
                          ("u_first", 1), ("pv_first", 1), ("ic_scale", 1))
 
     def _build_nlp(self):
-        from hotrod_nlp.separable import Element, SeparableNLP
+        from hotrod_nlp.ident.separable import Element, SeparableNLP
 
         n, nx, npar = self.n, self.nx, self.np
         # Decision variables, in this order: scaled parameters, the dead-time fraction, then the
@@ -508,7 +486,7 @@ def _prepare(log, weights) -> _Data:
 
 def _arx_start(log, model: Model) -> dict:
     """Start values from the automated ARX fit (the worksheet method, T and d searched)."""
-    from hotrod_nlp import arx
+    from hotrod_nlp.ident import arx
 
     from hotrod_nlp.errors import HotrodError
 
@@ -557,7 +535,7 @@ def fit(log, model: Model = SOPDT, *, start: Mapping[str, float] | None = None, 
 
     Parameters
     ----------
-    log : hotrod_nlp.data.Log
+    log : hotrod_nlp.io.Log
     model : Model
         Declarative model (default SOPDT).
     start : mapping, optional
@@ -587,7 +565,7 @@ def fit(log, model: Model = SOPDT, *, start: Mapping[str, float] | None = None, 
         ``result.success`` is False when IPOPT did not converge even after the
         fallback; the parameters are then the last iterate, flagged as such.
     """
-    from hotrod_nlp.data import require_excitation
+    from hotrod_nlp.io import require_excitation
 
     require_excitation(log)
     data = _prepare(log, weights)
@@ -599,8 +577,7 @@ def fit(log, model: Model = SOPDT, *, start: Mapping[str, float] | None = None, 
     values = model.start_values(start)
     lags = [values[k] for k in model.lag_names] or [10 * h]
     if substeps is None:
-        # RK4 error ~ (h / tau)^5: one step per piece is plenty unless a lag is shorter than ~2 samples
-        substeps = int(min(8, max(1, math.ceil(2 * h / max(min(lags), 1e-9)))))
+        substeps = substeps_for(lags, h)
     data = _Data(**{**data.__dict__, "ic_scale": float(max(lags))})
     prob = get_problem(model, n, hold=hold, ic=ic, substeps=substeps, max_iter=max_iter)
     cv_span = float(np.ptp(data.cv)) or 1.0

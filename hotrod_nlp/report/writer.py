@@ -1,4 +1,4 @@
-r"""The report: figures and tables of one :class:`hotrod_nlp.pipeline.Analysis`, as HTML or markdown.
+r"""The report: figures and tables of one :class:`hotrod_nlp.workflows.pipeline.Analysis`, as HTML or markdown.
 
 One document tells the whole story of a log, in the order an engineer reads it:
 
@@ -12,7 +12,7 @@ section id         contents
                    :math:`\max(\hat\sigma^2, q^2/12)`, its autocorrelation and its cross-
                    correlation with the delayed CV moves, with their 99 % bounds
                    (``residuals.png``)
-``diagnosis``      every residual test (:mod:`hotrod_nlp.residuals`) next to the plot of its
+``diagnosis``      every residual test (:mod:`hotrod_nlp.diagnosis.residuals`) next to the plot of its
                    evidence (``finding_<test>.png``) and the diagnosis' verdict
 ``validation``     the extended model against the baseline SOPDT on the validation half of
                    the record: both fitted on the first half only, simulated on the second
@@ -33,7 +33,7 @@ report links the PNG files.
 
 The evidence plots recompute, from the log and the fitted simulation, the
 quantities each residual test measures (the definitions are in
-:mod:`hotrod_nlp.residuals`; the bounds are taken from the findings themselves).
+:mod:`hotrod_nlp.diagnosis.residuals`; the bounds are taken from the findings themselves).
 """
 
 from __future__ import annotations
@@ -227,7 +227,7 @@ def _finding(analysis, test):
 
 def _noise_levels(analysis):
     """(floor, q, sigma2, mse) of the baseline fit: from the diagnosis when it ran, else recomputed."""
-    from hotrod_nlp.residuals import noise_floor
+    from hotrod_nlp.diagnosis.residuals import noise_floor
 
     d = analysis.diagnosis
     if d is not None and d.noise_floor:
@@ -302,7 +302,7 @@ def _figure_residuals(analysis) -> Figure:
     lags = np.arange(max_lag + 1) * h
     rho = _acf(e, max_lag)
     f_acf = _finding(analysis, "autocorrelation")
-    from hotrod_nlp.residuals import Z99
+    from hotrod_nlp.diagnosis.residuals import Z99
 
     bound = f_acf.threshold if f_acf is not None else Z99 / math.sqrt(e.size)
     a1.vlines(lags, 0, rho, color=_COLOURS["fit"], lw=1)
@@ -485,9 +485,9 @@ def _validation_fits(analysis, progress):
     (a candidate that did not reach validation) the first fold is refitted here with
     the same public pieces (same start, same weights).
     """
-    from hotrod_nlp.diagnose import fit_candidate
-    from hotrod_nlp.models import SOPDT
-    from hotrod_nlp.shooting import fit
+    from hotrod_nlp.diagnosis.diagnose import fit_candidate
+    from hotrod_nlp.ident.models import SOPDT
+    from hotrod_nlp.ident.shooting import fit
 
     d, log = analysis.diagnosis, analysis.log
     winner = d.candidate(d.cause) if d.cause != "none" else None
@@ -656,7 +656,7 @@ def _tables(analysis):
         tables["parameters"].append((f"the seed worksheet as written (T = {a.T}, d = {a.d})", ["quantity", "value"],
                                      rows, "" if a.physical else f"not physical: {a.problem}"))
     if d is not None:
-        from hotrod_nlp.diagnose import EFFECT_PARAMETER
+        from hotrod_nlp.diagnosis.diagnose import EFFECT_PARAMETER
 
         b = d.baseline
         val_b = b.get("validation_mse")
@@ -898,7 +898,7 @@ def write_report(analysis, out_dir, *, format: str = "html", title: str | None =
 
     Parameters
     ----------
-    analysis : hotrod_nlp.pipeline.Analysis
+    analysis : hotrod_nlp.workflows.pipeline.Analysis
     out_dir : path
         Created if needed; files in it are replaced atomically.
     format : {"html", "md"}
@@ -916,7 +916,7 @@ def write_report(analysis, out_dir, *, format: str = "html", title: str | None =
     -------
     Report
     """
-    from hotrod_nlp.outputs import write_atomic
+    from hotrod_nlp.io import write_atomic
 
     out_dir = check_output(out_dir, format)
     title = title or f"hotrod report: {Path(str(analysis.log.source)).name}"

@@ -7,13 +7,16 @@ one, never half a file.  Writing over a file the run read from is refused.
 
 from __future__ import annotations
 
+import math
 import os
 import tempfile
 from pathlib import Path
 
+import numpy as np
+
 from hotrod_nlp.errors import OptionError
 
-__all__ = ["write_atomic", "register_input", "same_file"]
+__all__ = ["write_atomic", "register_input", "same_file", "to_jsonable"]
 
 _INPUTS: set[str] = set()
 
@@ -109,3 +112,29 @@ def _umask() -> int:
     umask = os.umask(0o022)
     os.umask(umask)
     return umask
+
+
+def to_jsonable(obj):
+    """Convert numpy types and dataclasses to JSON values; NaN and inf become null.
+
+    No non-finite number ever reaches the output: JSON has no NaN, and a NaN
+    printed as a number is a silent wrong result.
+    """
+    if isinstance(obj, dict):
+        return {str(k): to_jsonable(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [to_jsonable(v) for v in obj]
+    if isinstance(obj, np.ndarray):
+        return [to_jsonable(v) for v in obj.tolist()]
+    if isinstance(obj, (bool, np.bool_)):
+        return bool(obj)
+    if isinstance(obj, (int, np.integer)):
+        return int(obj)
+    if isinstance(obj, (float, np.floating)):
+        value = float(obj)
+        return value if math.isfinite(value) else None
+    if obj is None or isinstance(obj, str):
+        return obj
+    if hasattr(obj, "to_dict"):
+        return to_jsonable(obj.to_dict())
+    return str(obj)

@@ -2,7 +2,7 @@ r"""Declarative continuous-time process models.
 
 A model is a small description -- states, parameters with units, bounds and
 scales, and a right-hand side written with CasADi symbols -- that the
-transcription in :mod:`hotrod_nlp.shooting` turns into an NLP.  A new model is a
+transcription in :mod:`hotrod_nlp.ident.shooting` turns into an NLP.  A new model is a
 few lines, not a new NLP.
 
 Every model here is driven by the *delayed* controller output

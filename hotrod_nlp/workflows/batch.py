@@ -5,7 +5,7 @@ trend log (relative to the manifest), the columns and read options, and the
 per-loop options of the pipeline (model, tuning setpoint, CV limits, PID update
 time, diagnosis on/off).  :func:`run_batch` runs :func:`run_loop` -- load, checks,
 seed, ARX search, multiple-shooting fit, diagnosis, tuning
-(:func:`hotrod_nlp.pipeline.analyse`) -- on each loop and writes
+(:func:`hotrod_nlp.workflows.pipeline.analyse`) -- on each loop and writes
 
 - ``DIR/loops/<loop-id>.json``: one result document per loop (atomically, as soon
   as the loop finishes, so an interrupted batch keeps every finished loop);
@@ -22,7 +22,7 @@ Execution.  ``workers=0`` runs the loops one after another in this process (the
 reference path of the tests).  Otherwise the loops are Dask tasks on a
 ``LocalCluster`` of ``workers`` processes with one thread each, or on the running
 scheduler at ``scheduler``.  Worker processes are long-lived, so the NLP cache of
-:func:`hotrod_nlp.shooting.get_problem` -- keyed by model and *number of samples*
+:func:`hotrod_nlp.ident.shooting.get_problem` -- keyed by model and *number of samples*
 -- builds each NLP once per worker and re-solves it for every further loop of the
 same shape; loops of many different lengths pay one build per length per worker.
 On a remote cluster the log paths must be readable by the workers (a shared file
@@ -66,7 +66,7 @@ SUMMARY_COLUMNS = ("rank", "loop_id", "attention", "level", "reasons", "status",
                    "mse_ratio", "gain", "tau1", "tau2", "dead_time", "ambient", "kc", "ti_min", "td_min",
                    "n", "sample_period", "seconds", "error", "log", "result")
 
-#: Manifest keys -> kind.  Read options go to :func:`hotrod_nlp.data.read_log`.
+#: Manifest keys -> kind.  Read options go to :func:`hotrod_nlp.io.read_log`.
 MANIFEST_KEYS = {
     "id": "id", "log": "str", "time": "column", "cv": "column", "pv": "column",
     "model": "model", "setpoint": "float", "start_pv": "float", "cv_min": "float", "cv_max": "float",
@@ -97,7 +97,7 @@ class LoopSpec:
     log : str
         Absolute path of the trend log.
     read : dict
-        Options for :func:`hotrod_nlp.data.read_log` (only those given).
+        Options for :func:`hotrod_nlp.io.read_log` (only those given).
     model : str
         Model name (``sopdt``, ``fopdt``, ``sopdt3``).
     setpoint, start_pv : float or None
@@ -169,7 +169,7 @@ def _convert(key, value):
             raise ValueError("expected a number > 0")
         return number
     if kind == "model":
-        from hotrod_nlp.models import MODELS
+        from hotrod_nlp.ident.models import MODELS
 
         name = str(value).strip().lower()
         if name not in MODELS:
@@ -377,13 +377,13 @@ def _one_line(text) -> str:
 def _noise_floor(log, fit, diagnosis):
     if diagnosis is not None and diagnosis.noise_floor.get("floor") is not None:
         return float(diagnosis.noise_floor["floor"])
-    from hotrod_nlp.residuals import noise_floor
+    from hotrod_nlp.diagnosis.residuals import noise_floor
 
     return float(noise_floor(log.pv, fit.residuals)[0])
 
 
 def _structure_factor():
-    from hotrod_nlp.residuals import STRUCTURE_FACTOR
+    from hotrod_nlp.diagnosis.residuals import STRUCTURE_FACTOR
 
     return float(STRUCTURE_FACTOR)
 
@@ -406,7 +406,7 @@ def _finish(doc, t0, cpu0=None):
     doc["cpu_seconds"] = None if cpu0 is None else _time.process_time() - cpu0
     doc["finished_at"] = _time.strftime("%Y-%m-%dT%H:%M:%SZ", _time.gmtime())
     doc["attention"] = attention(doc)
-    from hotrod_nlp.commands.common import to_jsonable
+    from hotrod_nlp.io import to_jsonable
 
     return to_jsonable(doc)
 
@@ -421,10 +421,10 @@ def run_loop(spec: LoopSpec, *, run_id: str | None = None, progress=None) -> dic
     "incomplete"``; otherwise ``"ok"`` (later stages may still list
     ``stage_errors``).  Keys: docs/batch.md.
     """
-    from hotrod_nlp import shooting
-    from hotrod_nlp.data import read_log
-    from hotrod_nlp.models import get_model
-    from hotrod_nlp.pipeline import analyse
+    from hotrod_nlp.ident import shooting
+    from hotrod_nlp.io import read_log
+    from hotrod_nlp.ident.models import get_model
+    from hotrod_nlp.workflows.pipeline import analyse
 
     t0, cpu0 = _time.perf_counter(), _time.process_time()
     log_sha256 = _file_sha256(spec.log)
@@ -625,10 +625,10 @@ def _dask_client(workers, scheduler):
 
 def _warm_up() -> int:
     """Import the pipeline's modules on a worker (once per process), so no loop's timing includes them."""
-    import hotrod_nlp.arx  # noqa: F401
-    import hotrod_nlp.pipeline  # noqa: F401
-    import hotrod_nlp.shooting  # noqa: F401
-    import hotrod_nlp.tune  # noqa: F401
+    import hotrod_nlp.ident.arx  # noqa: F401
+    import hotrod_nlp.workflows.pipeline  # noqa: F401
+    import hotrod_nlp.ident.shooting  # noqa: F401
+    import hotrod_nlp.tuning.tune  # noqa: F401
 
     return os.getpid()
 
@@ -719,7 +719,7 @@ def run_batch(manifest, out_dir, *, workers: int = 2, scheduler: str | None = No
     where = scheduler or (f"{workers} local worker processes" if workers else "serially")
     say(f"{len(specs)} loops: {len(skipped)} unchanged (skipped), {len(todo)} to run {where}")
 
-    from hotrod_nlp.outputs import write_atomic
+    from hotrod_nlp.io import write_atomic
 
     tally = _Tally(len(todo), len(skipped), say)
 
@@ -789,7 +789,7 @@ def write_summary(results, out_dir, *, run_id: str = "") -> tuple:
     Order: attention level (highest first), then ``mse_ratio`` (largest first),
     then the loop id.  Returns the rows (dicts with :data:`SUMMARY_COLUMNS`).
     """
-    from hotrod_nlp.outputs import write_atomic
+    from hotrod_nlp.io import write_atomic
 
     rows = sorted((_row(d) for d in results),
                   key=lambda r: (-r["level"], -(r["mse_ratio"] if r["mse_ratio"] is not None else -1.0), r["loop_id"]))

@@ -1,0 +1,122 @@
+r"""The one integrator: fixed-step RK4 over the pieces of a sample interval, for every model.
+
+A model is driven by the CV delayed by a real dead time :math:`\theta = (m + \varphi) h`
+(:math:`0 \le \varphi < 1`).  With a zero-order hold, sample interval :math:`[t_k, t_{k+1})`
+then sees the input :math:`u_{k-m-1}` for its first :math:`\varphi h` and :math:`u_{k-m}`
+for the rest: two *pieces*, each integrated by :func:`rk4_piece`.  The multiple-shooting
+transcription (:mod:`hotrod_nlp.ident.shooting`) builds its continuity constraints from
+this, the diagnosis' linearised ranking simulates candidate extensions with
+:func:`simulate_output`, and the closed-loop simulation of :mod:`hotrod_nlp.tuning`
+integrates its plant pieces with :func:`rk4_piece` as well, so a model means the same
+thing to every stage.
+
+Step size.  RK4's local error grows as :math:`(h/\tau)^5`: one step per piece is plenty
+unless a lag is shorter than about two samples; :func:`substeps_for` gives the rule that
+the fit and the diagnosis share (at most :data:`MAX_SUBSTEPS`).
+
+Reference: Hairer, Nørsett & Wanner, *Solving Ordinary Differential Equations I*
+(2nd ed., 1993), sec. II.1 (the classical Runge-Kutta method).
+"""
+
+from __future__ import annotations
+
+import math
+
+import casadi as ca
+import numpy as np
+
+from hotrod_nlp.ident.models import DEAD_TIME, Model
+
+__all__ = ["MAX_SUBSTEPS", "rk4_piece", "substeps_for", "simulate_output", "clear_simulators"]
+
+#: Largest number of RK4 steps per piece (a lag shorter than h/4 is dead time to the data).
+MAX_SUBSTEPS = 8
+#: Newton iterations and relative step tolerance of the steady state at the first CV.
+_NEWTON_ITERATIONS = 30
+_NEWTON_TOLERANCE = 1e-10
+
+
+def rk4_piece(rhs, x, u_start, u_end, p, t0, duration, substeps):
+    """Integrate over one piece of an interval with the input linear from u_start to u_end.
+
+    The input is parametrised by the fraction s of the piece, so a piece of zero
+    length (phi = 0 or 1) is simply the identity: no division by the length.
+    """
+    step = duration / substeps
+    for j in range(substeps):
+        s0 = j / substeps
+        ds = 1.0 / substeps
+
+        def f(xx, s):
+            u = u_start + (u_end - u_start) * s
+            return ca.vertcat(*rhs(ca.vertsplit(xx), u, p, t0 + s * duration))
+
+        k1 = f(x, s0)
+        k2 = f(x + 0.5 * step * k1, s0 + 0.5 * ds)
+        k3 = f(x + 0.5 * step * k2, s0 + 0.5 * ds)
+        k4 = f(x + step * k3, s0 + ds)
+        x = x + step / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4)
+    return x
+
+
+def substeps_for(lags, h: float) -> int:
+    """RK4 steps per piece for lags ``lags`` at sample period ``h`` (see the module docstring)."""
+    return int(min(MAX_SUBSTEPS, max(1, math.ceil(2 * h / max(min(lags), 1e-9)))))
+
+
+_SIMULATORS: dict = {}
+
+
+def clear_simulators() -> None:
+    """Drop the compiled simulators (they are cached per model, length and step count)."""
+    _SIMULATORS.clear()
+
+
+def _simulator(model: Model, n: int, substeps: int):
+    """The ZOH interval map of ``model`` accumulated over ``n - 1`` intervals, its steady-state
+    Newton system and its output map; cached per (model, n, substeps).  Costs no NLP build."""
+    key = (model, n, substeps)
+    if key not in _SIMULATORS:
+        nx, npar = len(model.states), len(model.parameters)
+        x, p = ca.SX.sym("x", nx), ca.SX.sym("p", npar)
+        phi, u_before, u_at, tk, h = (ca.SX.sym(s) for s in ("phi", "u_before", "u_at", "tk", "h"))
+        pd = {name: p[i] for i, name in enumerate(model.parameter_names)}
+        x_mid = rk4_piece(model.rhs, x, u_before, u_before, pd, tk, phi * h, substeps)
+        x_end = rk4_piece(model.rhs, x_mid, u_at, u_at, pd, tk + phi * h, (1 - phi) * h, substeps)
+        F = ca.Function("F", [x, p, phi, u_before, u_at, tk, h], [x_end])
+        u0 = ca.SX.sym("u0")
+        r = ca.vertcat(*model.rhs(ca.vertsplit(x), u0, pd, 0.0))
+        newton = ca.Function("newton", [x, u0, p], [r, ca.jacobian(r, x)])
+        y = ca.Function("y", [x, p], [model.y(ca.vertsplit(x), pd)])
+        _SIMULATORS[key] = (F.mapaccum("sim", n - 1), newton, y.map(n))
+    return _SIMULATORS[key]
+
+
+def simulate_output(model: Model, params, cv, h: float, substeps: int) -> np.ndarray:
+    """Simulated PV of ``model`` at ``params`` (dead time included) driven by ``cv`` under a ZOH.
+
+    The state starts at the steady state of the first CV (Newton's method on the
+    right-hand side); before the record the input holds its first value.
+    """
+    n = len(cv)
+    sim, newton, y = _simulator(model, n, substeps)
+    pvec = np.array([params[k] for k in model.parameter_names], float)
+    delay = params[DEAD_TIME] / h
+    m = int(math.floor(delay + 1e-12))
+    phi = delay - m
+    x = np.full(len(model.states), params.get("ambient", 0.0) + params.get("gain", 0.0) * cv[0])
+    for _ in range(_NEWTON_ITERATIONS):
+        r, jac = newton(x, cv[0], pvec)
+        try:
+            step = np.linalg.solve(np.array(jac), -np.array(r).ravel())
+        except np.linalg.LinAlgError:
+            break
+        x = x + step
+        if np.max(np.abs(step)) < _NEWTON_TOLERANCE * (1 + np.max(np.abs(x))):
+            break
+    k = np.arange(n - 1)
+    idx = lambda j: cv[np.clip(j, 0, n - 1)]  # noqa: E731 - pre-history held at cv[0]
+    X = sim(x, ca.repmat(pvec, 1, n - 1), ca.repmat(phi, 1, n - 1), idx(k - m - 1)[None, :],
+            idx(k - m)[None, :], (h * k)[None, :], ca.repmat(h, 1, n - 1))
+    X = np.hstack([x.reshape(-1, 1), np.array(X)])
+    return np.array(y(X, ca.repmat(pvec, 1, n))).ravel()
