@@ -12,12 +12,11 @@ from hotrod_nlp.commands.common import (Progress, add_log_arguments, add_output_
 from hotrod_nlp.errors import FitError, OptionError
 from hotrod_nlp.ident import shooting
 from hotrod_nlp.ident.models import MODELS, get_model
+from hotrod_nlp.io.units import SECONDS_PER_UNIT, is_time_unit, seconds_per
 from hotrod_nlp.tuning.plc import plc_settings
 from hotrod_nlp.tuning.tune import default_targets, tune_lambda
 
 __all__ = ["add_arguments", "run"]
-
-_SECONDS_PER = {"s": 1.0, "sec": 1.0, "seconds": 1.0, "ms": 1e-3, "min": 60.0, "minutes": 60.0, "h": 3600.0}
 
 
 def add_arguments(parser):
@@ -54,9 +53,9 @@ def run(args) -> int:
         raise OptionError(f"--cv-limits needs LO < HI, got {lo:g} {hi:g}")
     log = load_log(args)
     unit = (log.units or {}).get("time") or "s"
-    if unit not in _SECONDS_PER:
-        raise OptionError(f"time unit {unit!r} of {log.source} is not one of {', '.join(_SECONDS_PER)}")
-    time_unit_s = _SECONDS_PER[unit]
+    if not is_time_unit(unit):
+        raise OptionError(f"time unit {unit!r} of {log.source} is not one of {', '.join(SECONDS_PER_UNIT)}")
+    time_unit_s = seconds_per(unit)
     model = get_model(args.model)
 
     progress(f"fitting {model.name} to {log.source} ({log.n} samples)")
