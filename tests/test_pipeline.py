@@ -37,3 +37,19 @@ def test_tuned_pid_is_checked_on_the_named_extension(analysis, loss_problem):
     assert np.all((loop.cv >= 0.0 - 1e-9) & (loop.cv <= 100.0 + 1e-9))
     assert loop.pv[-1] == pytest.approx(setpoint, abs=0.5)
     assert loop.pv[0] == pytest.approx(start, abs=1e-6)  # starts from steady state at the start PV
+
+
+def test_to_dict_holds_every_stage_and_is_json(analysis):
+    import json
+
+    from hotrod_nlp.io import to_jsonable
+
+    doc = analysis.to_dict()
+    assert list(doc) == ["log", "checks", "seed", "arx", "fit", "diagnosis", "tuning", "plc", "setpoint",
+                         "extended_loop", "errors", "seconds"]
+    assert doc["log"]["n"] == analysis.log.n
+    assert doc["setpoint"] == {"start_pv": analysis.setpoint[0], "setpoint": analysis.setpoint[1]}
+    assert doc["diagnosis"]["cause"] == "nonlinear_loss"
+    assert doc["extended_loop"]["iae"] == analysis.extended_loop.iae
+    assert set(doc["seconds"]) >= {"checks", "seed", "arx", "fit", "diagnosis", "tuning", "extended_loop"}
+    json.dumps(to_jsonable(doc), allow_nan=False)

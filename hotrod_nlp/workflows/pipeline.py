@@ -5,6 +5,26 @@ Used by ``hotrod demo``, ``hotrod report`` and ``hotrod batch``.  A stage that c
 this log (e.g. the worksheet's fixed T = 19, d = 12 on a record too short for them) is
 recorded in ``Analysis.errors`` with its one-line reason, and the later stages still run
 when they can; a failed fit is kept, marked unsuccessful, and nothing is tuned on it.
+
+:meth:`Analysis.to_dict` is the analysis as JSON-ready values (numpy values still to be
+converted by :func:`hotrod_nlp.io.to_jsonable`); its keys, in order:
+
+=================  ==========================================================================
+key                value
+=================  ==========================================================================
+``log``            the log's metadata (``TrendLog.to_dict``: source, n, sample_period, ...)
+``checks``         the data checks, ``[{id, severity, text}]`` (docs/data.md)
+``seed``           ``WorksheetResult.to_dict()`` (docs/arx.md), or None
+``arx``            ``ArxSearch.to_dict()`` (``hotrod arx --auto --json``), or None
+``fit``            ``FitResult.to_dict()`` (docs/fit.md), or None
+``diagnosis``      ``Diagnosis.to_dict()`` (docs/diagnose.md), or None
+``tuning``         ``TuneResult.to_dict()`` (docs/tune.md), or None
+``plc``            the PLC settings of the tuned PID (``tuning.plc.plc_settings``), or None
+``setpoint``       ``{start_pv, setpoint}`` of the tuning scenario, or None
+``extended_loop``  ``ClosedLoopResult.to_dict()``: the tuned PID on the named extension, or None
+``errors``         stage -> one-line reason, for the stages that did not run or failed
+``seconds``        stage -> wall seconds
+=================  ==========================================================================
 """
 
 from __future__ import annotations
@@ -12,7 +32,32 @@ from __future__ import annotations
 import time as _time
 from dataclasses import dataclass, field
 
-__all__ = ["Analysis", "analyse"]
+from hotrod_nlp.diagnosis import checks
+from hotrod_nlp.diagnosis import diagnose as diagnose_mod
+from hotrod_nlp.diagnosis.extensions import EXTENSIONS
+from hotrod_nlp.errors import HotrodError
+from hotrod_nlp.ident import arx, shooting
+from hotrod_nlp.ident.models import SOPDT
+from hotrod_nlp.io.units import SECONDS_PER_UNIT
+from hotrod_nlp.tuning.closed_loop import PID, compile_plant, setpoint_step
+from hotrod_nlp.tuning.plc import plc_settings
+from hotrod_nlp.tuning.tune import default_targets, tune_lambda
+
+__all__ = ["Analysis", "analyse", "STAGES"]
+
+#: The stages whose results an :class:`Analysis` keeps, in the order they run.
+STAGES = ("seed", "arx", "fit", "diagnosis", "tuning")
+
+#: Causes for which the tuned PID is not re-simulated on an extended model: ``none`` names no
+#: extension, and backlash's extension is the SOPDT itself with the play on its input
+#: (``EXTENSIONS["backlash"] is SOPDT``), so its closed loop is the tuning's own.
+_NO_EXTENDED_LOOP = ("none", "backlash")
+
+_SECONDS_PER_MINUTE = SECONDS_PER_UNIT["min"]  # the PID times are in minutes, the plant's in seconds
+
+
+def _to_dict_or_none(result):
+    return None if result is None else result.to_dict()
 
 
 @dataclass(frozen=True, eq=False)
@@ -32,9 +77,35 @@ class Analysis:
     errors: dict = field(default_factory=dict)   # stage -> one-line reason
     seconds: dict = field(default_factory=dict)  # stage -> wall seconds
 
+    def to_dict(self) -> dict:
+        """Every stage's ``to_dict()`` and the checks, setpoint, errors and seconds.
+
+        Returns
+        -------
+        dict
+            The keys of the module docstring's table, in that order; a stage that did not
+            run is None.
+        """
+        return {
+            "log": self.log.to_dict(),
+            "checks": [c.to_dict() for c in self.checks],
+            "seed": _to_dict_or_none(self.seed),
+            "arx": _to_dict_or_none(self.arx),
+            "fit": _to_dict_or_none(self.fit),
+            "diagnosis": _to_dict_or_none(self.diagnosis),
+            "tuning": _to_dict_or_none(self.tuning),
+            "plc": self.plc,
+            "setpoint": None if self.setpoint is None else {"start_pv": self.setpoint[0],
+                                                            "setpoint": self.setpoint[1]},
+            "extended_loop": _to_dict_or_none(self.extended_loop),
+            "errors": dict(self.errors),
+            "seconds": dict(self.seconds),
+        }
+
     def summary(self) -> str:
+        """The log in one line, then each stage's own summary (or why it did not run)."""
         parts = [f"log {self.log.source}: {self.log.n} samples at {self.log.sample_period:g} s"]
-        for stage in ("seed", "arx", "fit", "diagnosis", "tuning"):
+        for stage in STAGES:
             value = getattr(self, stage)
             if value is not None and hasattr(value, "summary"):
                 parts.append(value.summary())
@@ -43,83 +114,106 @@ class Analysis:
         return "\n\n".join(parts)
 
 
-def analyse(log, *, model=None, seed=True, diagnose=True, tune=True, setpoint=None, start_pv=None,
-            cv_limits=(0.0, 100.0), update=1.0, max_fits=None, progress=None) -> Analysis:
-    """Run every stage on ``log`` (see the module docstring for how failures are kept).
+class _Stages:
+    """Runs the stages one by one, keeping each one's wall time and, for a user error, its reason."""
 
-    ``max_fits`` limits how many ranked candidate extensions the diagnosis fits fully
-    (default: the diagnosis module's own default).
-    """
-    from hotrod_nlp.errors import HotrodError
-    from hotrod_nlp.ident.models import SOPDT
+    def __init__(self):
+        self.errors: dict = {}
+        self.seconds: dict = {}
 
-    model = SOPDT if model is None else model
-    say = progress or (lambda message: None)
-    out: dict = {"errors": {}, "seconds": {}}
-
-    def stage(name, func):
+    def run(self, name, func):
+        """``func()``, or None when it raises a :class:`HotrodError` (kept in ``errors[name]``)."""
         t0 = _time.perf_counter()
         try:
             return func()
         except HotrodError as exc:
-            out["errors"][name] = str(exc)
+            self.errors[name] = str(exc)
             return None
         finally:
-            out["seconds"][name] = _time.perf_counter() - t0
+            self.seconds[name] = _time.perf_counter() - t0
 
-    from hotrod_nlp.ident import arx
-    from hotrod_nlp.diagnosis import checks
-    from hotrod_nlp.ident import shooting
 
-    out["checks"] = stage("checks", lambda: tuple(checks.check_log(log))) or ()
+def analyse(log, *, model=None, seed=True, diagnose=True, tune=True, setpoint=None, start_pv=None,
+            cv_limits=(0.0, 100.0), update=1.0, max_fits=None, progress=None) -> Analysis:
+    """Run every stage on ``log`` (see the module docstring for how failures are kept).
+
+    Parameters
+    ----------
+    log : hotrod_nlp.io.TrendLog
+    model : hotrod_nlp.ident.models.Model, optional
+        The model fitted and tuned on (default SOPDT).
+    seed, diagnose, tune : bool
+        Run the seed worksheet method, the diagnosis, the tuning.
+    setpoint, start_pv : float, optional
+        The tuning's setpoint step (default :func:`hotrod_nlp.tuning.tune.default_targets`).
+    cv_limits : (float, float)
+        CV clamp of the tuning, %.
+    update : float
+        PID update period, s.
+    max_fits : int, optional
+        How many ranked candidate extensions the diagnosis fits fully (default: the
+        diagnosis module's own default).
+    progress : callable, optional
+        Receives one line per stage.
+
+    Returns
+    -------
+    Analysis
+    """
+    model = SOPDT if model is None else model
+    say = progress or (lambda message: None)
+    stages = _Stages()
+    out: dict = {}
+    out["checks"] = stages.run("checks", lambda: tuple(checks.check_log(log))) or ()
     if seed:
         say("seed worksheet method (T = 19, d = 12)")
-        out["seed"] = stage("seed", lambda: arx.seed_worksheet(log))
+        out["seed"] = stages.run("seed", lambda: arx.seed_worksheet(log))
     say("ARX: searching T and d")
-    out["arx"] = stage("arx", lambda: arx.search_arx(log))
+    out["arx"] = stages.run("arx", lambda: arx.search_arx(log))
     start = None
     if out["arx"] is not None:
         start = out["arx"].best.continuous_start()
     say(f"multiple-shooting fit of {model.name}")
-    fit = out["fit"] = stage("fit", lambda: shooting.fit(log, model, start=start, progress=say))
+    fit = out["fit"] = stages.run("fit", lambda: shooting.fit(log, model, start=start, progress=say))
     if fit is not None and not fit.success:
-        out["errors"]["fit"] = f"the {model.name} fit did not converge ({fit.solver.status})"
+        stages.errors["fit"] = f"the {model.name} fit did not converge ({fit.solver.status})"
     fit_ok = fit is not None and fit.success
     if diagnose and fit_ok:
-        from hotrod_nlp.diagnosis import diagnose as diagnose_mod
-
         say("diagnosis: residual tests and candidate extensions")
         limit = {} if max_fits is None else {"max_fits": int(max_fits)}
-        out["diagnosis"] = stage("diagnosis", lambda: diagnose_mod.diagnose(log, baseline=fit, progress=say, **limit))
+        out["diagnosis"] = stages.run("diagnosis", lambda: diagnose_mod.diagnose(log, baseline=fit, progress=say,
+                                                                                 **limit))
     if tune and fit_ok:
-        from hotrod_nlp.tuning.plc import plc_settings
-        from hotrod_nlp.tuning.tune import default_targets, tune_lambda
+        out.update(_tune(stages, log, model, fit, out.get("diagnosis"), setpoint=setpoint, start_pv=start_pv,
+                         cv_limits=cv_limits, update=update, say=say))
+    return Analysis(log=log, errors=stages.errors, seconds=stages.seconds, **out)
 
-        start_default, target_default = default_targets(log)
-        sp0 = start_default if start_pv is None else start_pv
-        sp1 = target_default if setpoint is None else setpoint
-        out["setpoint"] = (sp0, sp1)
-        say(f"tuning lambda for the setpoint step {sp0:g} -> {sp1:g}")
-        tuning = out["tuning"] = stage("tuning", lambda: tune_lambda(
-            model, fit.params, setpoint=sp1, start_pv=sp0, cv_limits=cv_limits, update=update))
-        if tuning is not None:
-            pid = tuning.pid
-            out["plc"] = plc_settings(pid.kc, pid.ti_min, pid.td_min, update, cv_span=cv_limits[1] - cv_limits[0])
-            diagnosis = out.get("diagnosis")
-            if diagnosis is not None and diagnosis.cause not in ("none", "backlash"):
-                # The PID is tuned on the SOPDT; the named extension is the better model of the
-                # plant, so the same settings are also simulated on it (same scenario).
-                say(f"checking the tuned PID on the {diagnosis.cause} model")
-                out["extended_loop"] = stage("extended_loop", lambda: _loop_on_extension(
-                    diagnosis, pid, sp0, sp1, update, cv_limits))
-    return Analysis(log=log, **out)
+
+def _tune(stages, log, model, fit, diagnosis, *, setpoint, start_pv, cv_limits, update, say) -> dict:
+    """The tuning stage: ``setpoint``, ``tuning``, ``plc`` and ``extended_loop`` of the Analysis."""
+    out = {}
+    start_default, target_default = default_targets(log)
+    sp0 = start_default if start_pv is None else start_pv
+    sp1 = target_default if setpoint is None else setpoint
+    out["setpoint"] = (sp0, sp1)
+    say(f"tuning lambda for the setpoint step {sp0:g} -> {sp1:g}")
+    tuning = out["tuning"] = stages.run("tuning", lambda: tune_lambda(
+        model, fit.params, setpoint=sp1, start_pv=sp0, cv_limits=cv_limits, update=update))
+    if tuning is not None:
+        pid = tuning.pid
+        out["plc"] = plc_settings(pid.kc, pid.ti_min, pid.td_min, update, cv_span=cv_limits[1] - cv_limits[0])
+        if diagnosis is not None and diagnosis.cause not in _NO_EXTENDED_LOOP:
+            # The PID is tuned on the SOPDT; the named extension is the better model of the
+            # plant, so the same settings are also simulated on it (same scenario).
+            say(f"checking the tuned PID on the {diagnosis.cause} model")
+            out["extended_loop"] = stages.run("extended_loop", lambda: _loop_on_extension(
+                diagnosis, pid, sp0, sp1, update, cv_limits))
+    return out
 
 
 def _loop_on_extension(diagnosis, pid, start_pv, setpoint, update, cv_limits):
     """Setpoint step of the tuned PID on the diagnosis' named extension (times in seconds)."""
-    from hotrod_nlp.tuning.closed_loop import PID, compile_plant, setpoint_step
-    from hotrod_nlp.diagnosis.extensions import EXTENSIONS
-
     plant = compile_plant(EXTENSIONS[diagnosis.cause], diagnosis.candidate(diagnosis.cause).params)
-    controller = PID(kc=pid.kc, ti=pid.ti_min * 60.0, td=pid.td_min * 60.0, update=update, cv_limits=tuple(cv_limits))
+    controller = PID(kc=pid.kc, ti=pid.ti_min * _SECONDS_PER_MINUTE, td=pid.td_min * _SECONDS_PER_MINUTE,
+                     update=update, cv_limits=tuple(cv_limits))
     return setpoint_step(plant, controller, setpoint, start_pv=start_pv)
