@@ -10,8 +10,9 @@ from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 from hotrod_nlp.errors import OptionError
-from hotrod_nlp.tuning.plc import (ideal_to_parallel, ideal_to_series, logix_pid_settings, logix_pide_settings,
-                            parallel_to_ideal, plc_settings, rs500_gain, rs500_settings, series_to_ideal)
+from hotrod_nlp.tuning.plc import (INSTRUCTIONS, ideal_to_parallel, ideal_to_series, logix_pid_settings,
+                                   logix_pide_settings, parallel_to_ideal, plc_lines, plc_settings, rs500_gain,
+                                   rs500_settings, series_to_ideal)
 
 positive = st.floats(min_value=1e-3, max_value=1e3, allow_nan=False, allow_infinity=False)
 
@@ -107,3 +108,19 @@ def test_plc_settings_keys_and_consistency():
     # the RS500 unitless gain and the Logix %-of-span gain agree for a 0-500 °F input and 0-100 % output
     assert out["logix_pid"]["dependent"]["kp"] == pytest.approx(out["rs500"]["kc"], rel=1e-12)
     assert out["logix_pide"]["independent"]["igain_per_min"] == pytest.approx(7.085543 / 2.527703, rel=1e-6)
+
+
+def test_plc_settings_is_the_registry_in_order():
+    # one entry per registered instruction, in registry order, each what its own function gives
+    out = plc_settings(-1.4, 2.5, 0.5, 2.0, pv_span=400.0, cv_span=80.0, input_counts=4096.0)
+    assert list(out) == [i.key for i in INSTRUCTIONS] + ["action", "pv_span"]
+    rs = rs500_settings(-1.4, 2.5, 0.5, 2.0, input_span=400.0, input_counts=4096.0, output_span_pct=80.0)
+    assert out["rs500"] == rs.to_dict()
+    assert list(out["rs500"]) == ["kc", "ti_min", "td_min", "update_s", "words_rg1", "in_range"]
+    assert out["logix_pid"] == {**logix_pid_settings(-1.4, 2.5, 0.5, pv_span=400.0, cv_span=80.0), "update_s": 2.0}
+    assert out["logix_pide"] == {**logix_pide_settings(-1.4, 2.5, 0.5, pv_span=400.0, cv_span=80.0), "update_s": 2.0}
+    assert out["action"] == "direct (E = PV - SP)" and out["pv_span"] == 400.0
+    # hotrod tune prints one line per instruction, the RS500's naming the PV span
+    lines = plc_lines(out)
+    assert len(lines) == len(INSTRUCTIONS) and "PV span 400" in lines[0]
+    assert [line.split(":")[0] for line in lines] == ["RS500 PID", "Logix PID", "Logix PIDE"]

@@ -13,7 +13,7 @@ from hotrod_nlp.errors import FitError, OptionError
 from hotrod_nlp.ident import shooting
 from hotrod_nlp.ident.models import MODELS, get_model
 from hotrod_nlp.io.units import SECONDS_PER_UNIT, is_time_unit, seconds_per
-from hotrod_nlp.tuning.plc import plc_settings
+from hotrod_nlp.tuning.plc import plc_lines, plc_settings
 from hotrod_nlp.tuning.tune import default_targets, tune_lambda
 
 __all__ = ["add_arguments", "run"]
@@ -84,15 +84,6 @@ def run(args) -> int:
     else:
         print(fit.summary())
         print(result.summary())
-        rs = plc["rs500"]
-        print(f"  RS500 PID: Kc {rs['kc']:.4g} (unitless, PV span {args.pv_span:g}), Ti {rs['ti_min']:.4g} min/repeat, "
-              f"Td {rs['td_min']:.4g} min, update {rs['update_s']:g} s")
-        dep, ind = plc["logix_pid"]["dependent"], plc["logix_pid"]["independent"]
-        print(f"  Logix PID: dependent Kc {dep['kp']:.4g}, Ti {dep['ki_min_per_repeat']:.4g} min/repeat, "
-              f"Td {dep['kd_min']:.4g} min; independent Kp {ind['kp']:.4g}, Ki {ind['ki_per_s']:.4g} 1/s, "
-              f"Kd {ind['kd_s']:.4g} s")
-        dep, ind = plc["logix_pide"]["dependent"], plc["logix_pide"]["independent"]
-        print(f"  Logix PIDE: dependent PGain {dep['pgain']:.4g}, IGain {dep['igain_min_per_repeat']:.4g} "
-              f"min/repeat, DGain {dep['dgain_min']:.4g} min; independent PGain {ind['pgain']:.4g}, "
-              f"IGain {ind['igain_per_min']:.4g} 1/min, DGain {ind['dgain_min']:.4g} min")
+        for line in plc_lines(plc):
+            print("  " + line)
     return 0 if result.feasible else 1

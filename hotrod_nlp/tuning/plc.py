@@ -32,12 +32,17 @@ PLC instructions (Rockwell manuals; units are the interface, see docs/tune.md):
   PGain = :math:`K_c`, IGain = :math:`T_i` (min/repeat), DGain = :math:`T_d`
   (min).  Independent: PGain = :math:`K_c`, IGain = :math:`K_c/T_i` in 1/min,
   DGain = :math:`K_c T_d` in min.
+
+Each instruction is one :class:`PLCInstruction` in :data:`INSTRUCTIONS` (its name, its
+gain scaling, its forms and the line ``hotrod tune`` prints); :func:`plc_settings`
+iterates the registry.  Adding an instruction is one declaration here (docs/tune.md).
 """
 
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Callable
 
 from hotrod_nlp.errors import OptionError
 
@@ -52,12 +57,37 @@ __all__ = [
     "rs500_settings",
     "logix_pid_settings",
     "logix_pide_settings",
+    "PLCScaling",
+    "PLCForm",
+    "PLCInstruction",
+    "RS500_PID",
+    "LOGIX_PID",
+    "LOGIX_PIDE",
+    "INSTRUCTIONS",
     "plc_settings",
+    "plc_lines",
+    "WORKSHEET_PV_SPAN",
+    "RS500_COUNTS",
 ]
 
+#: PV span of the worksheet's input scaling (0-500 °F), PV units per full scale.
+WORKSHEET_PV_SPAN = 500.0
+#: Full scale of the SLC 500 analog words (input and output), counts.
+RS500_COUNTS = 16384.0
+#: CV span, percent.
+CV_SPAN_PCT = 100.0
+#: RS500 control-block words with the RG bit set: KC, TI, TD and the loop update (0.01 s) are x100.
+RS500_RG1_SCALE = 100
+#: Largest value of a (signed 16-bit) control-block word.
+RS500_WORD_MAX = 32767
+#: Seconds per minute (Logix PID's independent gains are per second).
+SECONDS_PER_MINUTE = 60.0
+#: Ti = 4 Td up to this rounding of 1 - 4 Td/Ti counts as a double zero (Ti' = Td').
+_DOUBLE_ZERO_TOL = 1e-12
 
-def rs500_gain(k: float, input_span: float = 500.0, input_counts: float = 16384.0,
-               output_counts: float = 16384.0, output_span_pct: float = 100.0) -> float:
+
+def rs500_gain(k: float, input_span: float = WORKSHEET_PV_SPAN, input_counts: float = RS500_COUNTS,
+               output_counts: float = RS500_COUNTS, output_span_pct: float = CV_SPAN_PCT) -> float:
     """Unitless RS500 gain from K in %/PV-unit (the worksheet's scaling)."""
     return k * (input_span / input_counts) * (output_counts / output_span_pct)
 
@@ -88,7 +118,7 @@ def ideal_to_series(kc: float, ti: float, td: float) -> tuple[float, float, floa
     if not ti > 0:
         raise OptionError(f"integral time must be > 0, not {ti!r}")
     disc = 1.0 - 4.0 * td / ti
-    if -1e-12 < disc < 0:
+    if -_DOUBLE_ZERO_TOL < disc < 0:
         disc = 0.0  # Ti = 4 Td up to rounding: a double zero (Ti' = Td')
     if disc < 0:
         raise OptionError(f"no series form: Ti = {ti:g} < 4 Td = {4 * td:g} (the PID zeros are complex)")
@@ -96,7 +126,7 @@ def ideal_to_series(kc: float, ti: float, td: float) -> tuple[float, float, floa
     return kc * (1.0 + root) / 2.0, ti * (1.0 + root) / 2.0, ti * (1.0 - root) / 2.0
 
 
-def percent_span_gain(k: float, pv_span: float, cv_span: float = 100.0) -> float:
+def percent_span_gain(k: float, pv_span: float, cv_span: float = CV_SPAN_PCT) -> float:
     """Gain in %CV per %PV-span from K in CV % per PV unit: K * pv_span / cv_span * (100 % / 100 %)."""
     if not pv_span > 0:
         raise OptionError(f"PV span must be > 0, not {pv_span!r}")
@@ -128,47 +158,197 @@ class RS500Settings:
                 f"Td {self.td_min:.4g} min, update {self.update_s:g} s")
 
 
-def rs500_settings(k: float, ti_min: float, td_min: float, update_s: float = 1.0, *, input_span: float = 500.0,
-                   input_counts: float = 16384.0, output_counts: float = 16384.0,
-                   output_span_pct: float = 100.0) -> RS500Settings:
+def _rs500_words(kc: float, ti_min: float, td_min: float, update_s: float) -> tuple[dict, bool]:
+    """RG = 1 control-block words of an RS500 PID (clipped to 0..32767) and whether all fit."""
+    raw = {"KC": kc * RS500_RG1_SCALE, "TI": (0.0 if math.isinf(ti_min) else ti_min * RS500_RG1_SCALE),
+           "TD": td_min * RS500_RG1_SCALE, "loop_update": update_s * RS500_RG1_SCALE}
+    words = {name: int(min(max(round(v), 0), RS500_WORD_MAX)) for name, v in raw.items()}
+    in_range = all(0 <= round(v) <= RS500_WORD_MAX for v in raw.values())
+    return words, in_range
+
+
+def rs500_settings(k: float, ti_min: float, td_min: float, update_s: float = 1.0, *,
+                   input_span: float = WORKSHEET_PV_SPAN, input_counts: float = RS500_COUNTS,
+                   output_counts: float = RS500_COUNTS, output_span_pct: float = CV_SPAN_PCT) -> RS500Settings:
     """RSLogix 500 PID settings from an ideal PID (K in CV % per PV unit, times in minutes)."""
     kc = rs500_gain(abs(k), input_span, input_counts, output_counts, output_span_pct)
-    raw = {"KC": kc * 100, "TI": (0.0 if math.isinf(ti_min) else ti_min * 100), "TD": td_min * 100,
-           "loop_update": update_s * 100}
-    words = {name: int(min(max(round(v), 0), 32767)) for name, v in raw.items()}
-    in_range = all(0 <= round(v) <= 32767 for v in raw.values())
+    words, in_range = _rs500_words(kc, ti_min, td_min, update_s)
     return RS500Settings(kc=kc, ti_min=ti_min, td_min=td_min, update_s=update_s, words=words, in_range=in_range)
 
 
-def logix_pid_settings(k: float, ti_min: float, td_min: float, *, pv_span: float, cv_span: float = 100.0) -> dict:
+# ---------------------------------------------------------------------------------------------
+# The instruction registry
+# ---------------------------------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class PLCScaling:
+    """The loop's signal scaling: PV span (PV units per full scale), CV span (%) and the
+    analog word full scales (counts; used by instructions working on raw counts)."""
+
+    pv_span: float = WORKSHEET_PV_SPAN
+    cv_span: float = CV_SPAN_PCT
+    input_counts: float = RS500_COUNTS
+    output_counts: float = RS500_COUNTS
+
+
+@dataclass(frozen=True)
+class PLCForm:
+    """One form of an instruction's gains.
+
+    Attributes
+    ----------
+    name : str
+        ``"dependent"`` or ``"independent"`` (the key of the form in the instruction's entry).
+    fields : callable
+        ``(gain, ti_min, td_min) -> dict`` of the instruction's values in this form, in
+        output order; ``gain`` is the instruction's gain (:attr:`PLCInstruction.gain`),
+        times are the ideal PID's, in minutes.
+    """
+
+    name: str
+    fields: Callable[[float, float, float], dict]
+
+
+@dataclass(frozen=True)
+class PLCInstruction:
+    """A PLC PID instruction: how an ideal PID (K in CV % per PV unit, times in minutes) becomes its settings.
+
+    Attributes
+    ----------
+    key : str
+        Key of its entry in :func:`plc_settings` (the ``plc`` object of ``hotrod tune --json``).
+    name : str
+        Name in the vendor's manual.
+    manual : str
+        Reference manual(s) the units come from.
+    gain : callable
+        ``(|K|, scaling) -> float``: the instruction's gain from the magnitude of K.
+    forms : tuple of PLCForm
+        The forms the instruction offers, in output order.
+    flat : bool
+        With a single form: its fields sit at the top of the entry (RSLogix 500), instead of
+        under the form's name.  The loop update ``update_s`` follows the form(s).
+    block : callable or None
+        ``(gain, ti_min, td_min, update_s) -> dict`` of further entries after ``update_s``
+        (the RS500's control-block words).
+    line : callable
+        ``(entry, plc) -> str``: the line ``hotrod tune`` prints for the entry; ``plc`` is the
+        whole :func:`plc_settings` dict (for its ``pv_span``).
+    """
+
+    key: str
+    name: str
+    manual: str
+    gain: Callable[[float, PLCScaling], float]
+    forms: tuple[PLCForm, ...]
+    line: Callable[[dict, dict], str]
+    flat: bool = False
+    block: Callable[[float, float, float, float], dict] | None = None
+
+    def __post_init__(self):
+        if self.flat and len(self.forms) != 1:
+            raise ValueError(f"instruction {self.key}: a flat entry has exactly one form")
+
+    def _forms(self, gain: float, ti_min: float, td_min: float) -> dict:
+        return {form.name: form.fields(gain, ti_min, td_min) for form in self.forms}
+
+    def gains(self, k: float, ti_min: float, td_min: float, scaling: PLCScaling) -> dict:
+        """``{form name: fields}`` for an ideal PID (the gain is taken as a magnitude)."""
+        return self._forms(self.gain(abs(k), scaling), ti_min, td_min)
+
+    def settings(self, k: float, ti_min: float, td_min: float, update_s: float, scaling: PLCScaling) -> dict:
+        """The instruction's entry: its form(s), ``update_s``, then the :attr:`block` entries."""
+        gain = self.gain(abs(k), scaling)
+        forms = self._forms(gain, ti_min, td_min)
+        entry = dict(next(iter(forms.values()))) if self.flat else forms
+        entry["update_s"] = update_s
+        if self.block is not None:
+            entry.update(self.block(gain, ti_min, td_min, update_s))
+        return entry
+
+
+def _rs500_block(kc: float, ti_min: float, td_min: float, update_s: float) -> dict:
+    words, in_range = _rs500_words(kc, ti_min, td_min, update_s)
+    return {"words_rg1": words, "in_range": in_range}
+
+
+def _logix_pid_independent(kc: float, ti_min: float, td_min: float) -> dict:
+    kp, ki_per_min, kd_min = ideal_to_parallel(kc, ti_min, td_min)
+    return {"kp": kp, "ki_per_s": ki_per_min / SECONDS_PER_MINUTE, "kd_s": kd_min * SECONDS_PER_MINUTE}
+
+
+def _logix_pide_independent(kc: float, ti_min: float, td_min: float) -> dict:
+    kp, ki_per_min, kd_min = ideal_to_parallel(kc, ti_min, td_min)
+    return {"pgain": kp, "igain_per_min": ki_per_min, "dgain_min": kd_min}
+
+
+def _percent_span(k: float, scaling: PLCScaling) -> float:
+    return percent_span_gain(k, scaling.pv_span, scaling.cv_span)
+
+
+#: SLC 500 / MicroLogix PID: dependent form on scaled counts, unitless gain, control-block words.
+RS500_PID = PLCInstruction(
+    key="rs500", name="RSLogix 500 PID", manual="1747-RM001, 1762-RM001",
+    gain=lambda k, sc: rs500_gain(k, sc.pv_span, sc.input_counts, sc.output_counts, sc.cv_span),
+    forms=(PLCForm("dependent", lambda kc, ti, td: {"kc": kc, "ti_min": ti, "td_min": td}),),
+    flat=True, block=_rs500_block,
+    line=lambda rs, plc: (f"RS500 PID: Kc {rs['kc']:.4g} (unitless, PV span {plc['pv_span']:g}), "
+                          f"Ti {rs['ti_min']:.4g} min/repeat, Td {rs['td_min']:.4g} min, update {rs['update_s']:g} s"))
+
+#: Logix 5000 PID: gains on % of span; independent Ki in 1/s, Kd in s.
+LOGIX_PID = PLCInstruction(
+    key="logix_pid", name="Logix 5000 PID", manual="1756-RM003", gain=_percent_span,
+    forms=(PLCForm("dependent", lambda kc, ti, td: {"kp": kc, "ki_min_per_repeat": ti, "kd_min": td}),
+           PLCForm("independent", _logix_pid_independent)),
+    line=lambda e, plc: (f"Logix PID: dependent Kc {e['dependent']['kp']:.4g}, "
+                        f"Ti {e['dependent']['ki_min_per_repeat']:.4g} min/repeat, "
+                        f"Td {e['dependent']['kd_min']:.4g} min; independent Kp {e['independent']['kp']:.4g}, "
+                        f"Ki {e['independent']['ki_per_s']:.4g} 1/s, Kd {e['independent']['kd_s']:.4g} s"))
+
+#: Logix 5000 PIDE: error in % of span; independent IGain in 1/min, DGain in min.
+LOGIX_PIDE = PLCInstruction(
+    key="logix_pide", name="Logix 5000 PIDE", manual="1756-RM006", gain=_percent_span,
+    forms=(PLCForm("dependent", lambda kc, ti, td: {"pgain": kc, "igain_min_per_repeat": ti, "dgain_min": td}),
+           PLCForm("independent", _logix_pide_independent)),
+    line=lambda e, plc: (f"Logix PIDE: dependent PGain {e['dependent']['pgain']:.4g}, "
+                        f"IGain {e['dependent']['igain_min_per_repeat']:.4g} min/repeat, "
+                        f"DGain {e['dependent']['dgain_min']:.4g} min; "
+                        f"independent PGain {e['independent']['pgain']:.4g}, "
+                        f"IGain {e['independent']['igain_per_min']:.4g} 1/min, "
+                        f"DGain {e['independent']['dgain_min']:.4g} min"))
+
+#: Every instruction, in the order of :func:`plc_settings` (and of ``hotrod tune``'s lines).
+INSTRUCTIONS: tuple[PLCInstruction, ...] = (RS500_PID, LOGIX_PID, LOGIX_PIDE)
+
+
+def logix_pid_settings(k: float, ti_min: float, td_min: float, *, pv_span: float,
+                       cv_span: float = CV_SPAN_PCT) -> dict:
     """Logix 5000 PID instruction gains (both forms) from an ideal PID in engineering units."""
-    kc = percent_span_gain(abs(k), pv_span, cv_span)
-    kp, ki_per_min, kd_min = ideal_to_parallel(kc, ti_min, td_min)
-    return {"dependent": {"kp": kc, "ki_min_per_repeat": ti_min, "kd_min": td_min},
-            "independent": {"kp": kp, "ki_per_s": ki_per_min / 60.0, "kd_s": kd_min * 60.0}}
+    return LOGIX_PID.gains(k, ti_min, td_min, PLCScaling(pv_span=pv_span, cv_span=cv_span))
 
 
-def logix_pide_settings(k: float, ti_min: float, td_min: float, *, pv_span: float, cv_span: float = 100.0) -> dict:
+def logix_pide_settings(k: float, ti_min: float, td_min: float, *, pv_span: float,
+                        cv_span: float = CV_SPAN_PCT) -> dict:
     """Logix 5000 PIDE instruction gains (both forms) from an ideal PID in engineering units."""
-    kc = percent_span_gain(abs(k), pv_span, cv_span)
-    kp, ki_per_min, kd_min = ideal_to_parallel(kc, ti_min, td_min)
-    return {"dependent": {"pgain": kc, "igain_min_per_repeat": ti_min, "dgain_min": td_min},
-            "independent": {"pgain": kp, "igain_per_min": ki_per_min, "dgain_min": kd_min}}
+    return LOGIX_PIDE.gains(k, ti_min, td_min, PLCScaling(pv_span=pv_span, cv_span=cv_span))
 
 
-def plc_settings(k: float, ti_min: float, td_min: float, update_s: float, *, pv_span: float = 500.0,
-                 cv_span: float = 100.0, input_counts: float = 16384.0, output_counts: float = 16384.0) -> dict:
-    """All three instructions, the ``plc`` object of ``hotrod tune --json``.
+def plc_settings(k: float, ti_min: float, td_min: float, update_s: float, *, pv_span: float = WORKSHEET_PV_SPAN,
+                 cv_span: float = CV_SPAN_PCT, input_counts: float = RS500_COUNTS,
+                 output_counts: float = RS500_COUNTS) -> dict:
+    """Every instruction of :data:`INSTRUCTIONS`, the ``plc`` object of ``hotrod tune --json``.
 
     Gains are magnitudes; the control action (E = SP - PV for a positive
     process gain) is set separately in the instruction.
     """
-    rs = rs500_settings(k, ti_min, td_min, update_s, input_span=pv_span, input_counts=input_counts,
-                        output_counts=output_counts, output_span_pct=cv_span)
-    return {"rs500": rs.to_dict(),
-            "logix_pid": {**logix_pid_settings(k, ti_min, td_min, pv_span=pv_span, cv_span=cv_span),
-                          "update_s": update_s},
-            "logix_pide": {**logix_pide_settings(k, ti_min, td_min, pv_span=pv_span, cv_span=cv_span),
-                           "update_s": update_s},
-            "action": "reverse (E = SP - PV)" if k >= 0 else "direct (E = PV - SP)",
-            "pv_span": pv_span}
+    scaling = PLCScaling(pv_span=pv_span, cv_span=cv_span, input_counts=input_counts, output_counts=output_counts)
+    out = {instruction.key: instruction.settings(k, ti_min, td_min, update_s, scaling)
+           for instruction in INSTRUCTIONS}
+    out["action"] = "reverse (E = SP - PV)" if k >= 0 else "direct (E = PV - SP)"
+    out["pv_span"] = pv_span
+    return out
+
+
+def plc_lines(plc: dict) -> list[str]:
+    """One line per instruction of a :func:`plc_settings` dict (what ``hotrod tune`` prints)."""
+    return [instruction.line(plc[instruction.key], plc) for instruction in INSTRUCTIONS]
