@@ -8,7 +8,7 @@ import casadi as ca
 import pytest
 
 from hotrod_nlp.errors import OptionError
-from hotrod_nlp.ident.models import DEAD_TIME, FOPDT, MODELS, SOPDT, SOPDT3, get_model
+from hotrod_nlp.ident.models import DEAD_TIME, FOPDT, MODELS, SOPDT, SOPDT3, get_model, three_lag_rhs, two_lag_rhs
 
 
 @pytest.mark.parametrize("model", [FOPDT, SOPDT, SOPDT3], ids=lambda m: m.name)
@@ -28,6 +28,15 @@ def test_sopdt_is_two_lags_in_series():
     d1, d2 = (float(ca.DM(v)) for v in SOPDT.rhs([100.0, 90.0], 30.0, p, 0.0))
     assert d1 == pytest.approx((2.0 * 30 + 60 - 100) / 50, rel=1e-12)
     assert d2 == pytest.approx((100.0 - 90.0) / 10, rel=1e-12)
+
+
+def test_three_lag_rhs_is_public_and_extends_the_two_lags():
+    # SOPDT3's right-hand side is the exported three_lag_rhs (the diagnosis' extra-lag extension reuses it):
+    # the SOPDT's two lags, then d(x3)/dt = (x2 - x3)/tau3
+    assert SOPDT3.rhs is three_lag_rhs and SOPDT.rhs is two_lag_rhs
+    p = {"gain": 2.0, "tau1": 50.0, "tau2": 10.0, "tau3": 4.0, "ambient": 60.0}
+    d = [float(ca.DM(v)) for v in three_lag_rhs([100.0, 90.0, 80.0], 30.0, p, 0.0)]
+    assert d == pytest.approx([(2.0 * 30 + 60 - 100) / 50, (100.0 - 90.0) / 10, (90.0 - 80.0) / 4], rel=1e-12)
 
 
 def test_start_values_use_defaults_and_bounds():

@@ -37,7 +37,10 @@ import math
 from dataclasses import dataclass, field
 from typing import Callable, Mapping
 
-__all__ = ["Parameter", "Model", "FOPDT", "SOPDT", "SOPDT3", "MODELS", "get_model", "DEAD_TIME"]
+from hotrod_nlp.errors import OptionError
+
+__all__ = ["Parameter", "Model", "FOPDT", "SOPDT", "SOPDT3", "MODELS", "get_model", "DEAD_TIME",
+           "first_order_lag", "two_lag_rhs", "three_lag_rhs"]
 
 #: Every model has a dead time; the transcription owns it (see module docstring).
 DEAD_TIME = "dead_time"
@@ -101,6 +104,9 @@ class Model:
         (e.g. ``tau1 - tau2`` to fix the labelling of the lags).
     description : str
         One line for reports.
+    lag_names : tuple of str
+        The parameters that are time constants of lags (they set the RK4 step
+        count, the lower bound of a lag in the transcription and ``record_short``).
     """
 
     name: str
@@ -114,15 +120,18 @@ class Model:
 
     @property
     def parameter_names(self) -> tuple[str, ...]:
+        """Names of :attr:`parameters`, in order (the dead time is not among them)."""
         return tuple(p.name for p in self.parameters)
 
     def parameter(self, name: str) -> Parameter:
+        """The :class:`Parameter` called ``name``; :class:`KeyError` when the model has none."""
         for p in self.parameters:
             if p.name == name:
                 return p
         raise KeyError(name)
 
     def y(self, x, p):
+        """The measured PV from the states ``x`` and parameters ``p``: ``output`` or the last state."""
         return x[-1] if self.output is None else self.output(x, p)
 
     def start_values(self, known: Mapping[str, float]) -> dict[str, float]:
@@ -141,27 +150,28 @@ class Model:
         return values
 
 
-def _lag(x, target, tau):
+def first_order_lag(x, target, tau):
+    """Derivative of a first-order lag: ``x`` relaxes towards ``target`` with time constant ``tau``."""
     return (target - x) / tau
 
 
 def _fopdt_rhs(x, u, p, t):
-    return [_lag(x[0], p["gain"] * u + p["ambient"], p["tau1"])]
+    return [first_order_lag(x[0], p["gain"] * u + p["ambient"], p["tau1"])]
 
 
-def _sopdt_rhs(x, u, p, t):
+def two_lag_rhs(x, u, p, t):
+    """Right-hand side of :data:`SOPDT`: the heater lag ``tau1`` driven by ``gain * u + ambient``,
+    then the sensor lag ``tau2`` (states ``x[0]``, ``x[1]``)."""
     return [
-        _lag(x[0], p["gain"] * u + p["ambient"], p["tau1"]),  # heater lag
-        _lag(x[1], x[0], p["tau2"]),                          # sensor lag
+        first_order_lag(x[0], p["gain"] * u + p["ambient"], p["tau1"]),  # heater lag
+        first_order_lag(x[1], x[0], p["tau2"]),                          # sensor lag
     ]
 
 
-def _sopdt3_rhs(x, u, p, t):
-    return [
-        _lag(x[0], p["gain"] * u + p["ambient"], p["tau1"]),
-        _lag(x[1], x[0], p["tau2"]),
-        _lag(x[2], x[1], p["tau3"]),                          # third lag (thermowell)
-    ]
+def three_lag_rhs(x, u, p, t):
+    """Right-hand side of :data:`SOPDT3`: :func:`two_lag_rhs` followed by a third lag ``tau3``
+    (thermowell, state ``x[2]``).  Reusable by any model with parameters gain, ambient, tau1..tau3."""
+    return two_lag_rhs(x, u, p, t) + [first_order_lag(x[2], x[1], p["tau3"])]
 
 
 def _gain(**kw):
@@ -189,7 +199,7 @@ SOPDT = Model(
     name="sopdt",
     states=("heater", "sensor"),
     parameters=(_gain(), _tau("tau1", "slower time constant"), _tau("tau2", "faster time constant"), _ambient()),
-    rhs=_sopdt_rhs,
+    rhs=two_lag_rhs,
     inequalities=lambda p: [p["tau1"] - p["tau2"]],
     description="second order plus dead time (heater lag, sensor lag)",
     lag_names=("tau1", "tau2"),
@@ -205,18 +215,18 @@ SOPDT3 = Model(
         _tau("tau3", "fastest time constant"),
         _ambient(),
     ),
-    rhs=_sopdt3_rhs,
+    rhs=three_lag_rhs,
     inequalities=lambda p: [p["tau1"] - p["tau2"], p["tau2"] - p["tau3"]],
     description="third order plus dead time (heater, sensor and thermowell lags)",
     lag_names=("tau1", "tau2", "tau3"),
 )
 
+#: The models of ``hotrod fit --model``, by name.
 MODELS = {m.name: m for m in (FOPDT, SOPDT, SOPDT3)}
 
 
 def get_model(name: str) -> Model:
-    from hotrod_nlp.errors import OptionError
-
+    """The model of :data:`MODELS` called ``name``; :class:`OptionError` naming the choices otherwise."""
     try:
         return MODELS[name]
     except KeyError:
