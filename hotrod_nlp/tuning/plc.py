@@ -58,6 +58,7 @@ __all__ = [
     "logix_pid_settings",
     "logix_pide_settings",
     "PLCScaling",
+    "PLCField",
     "PLCForm",
     "PLCInstruction",
     "RS500_PID",
@@ -192,6 +193,18 @@ class PLCScaling:
 
 
 @dataclass(frozen=True)
+class PLCField:
+    """One value of an instruction: its JSON ``key``, its printed ``label`` and ``unit`` ("" for none)."""
+
+    key: str
+    label: str
+    unit: str = ""
+
+    def text(self, value: float) -> str:
+        return f"{self.label} {value:.4g}" + (f" {self.unit}" if self.unit else "")
+
+
+@dataclass(frozen=True)
 class PLCForm:
     """One form of an instruction's gains.
 
@@ -199,14 +212,22 @@ class PLCForm:
     ----------
     name : str
         ``"dependent"`` or ``"independent"`` (the key of the form in the instruction's entry).
-    fields : callable
-        ``(gain, ti_min, td_min) -> dict`` of the instruction's values in this form, in
-        output order; ``gain`` is the instruction's gain (:attr:`PLCInstruction.gain`),
-        times are the ideal PID's, in minutes.
+    fields : tuple of PLCField
+        The instruction's values in this form, in output order.
+    values : callable
+        ``(gain, ti_min, td_min) -> tuple`` of the values of ``fields``; ``gain`` is the
+        instruction's gain (:attr:`PLCInstruction.gain`), times are the ideal PID's, in minutes.
     """
 
     name: str
-    fields: Callable[[float, float, float], dict]
+    fields: tuple[PLCField, ...]
+    values: Callable[[float, float, float], tuple]
+
+    def entry(self, gain: float, ti_min: float, td_min: float) -> dict:
+        return {f.key: v for f, v in zip(self.fields, self.values(gain, ti_min, td_min))}
+
+    def text(self, entry: dict) -> str:
+        return ", ".join(f.text(entry[f.key]) for f in self.fields)
 
 
 @dataclass(frozen=True)
@@ -219,6 +240,8 @@ class PLCInstruction:
         Key of its entry in :func:`plc_settings` (the ``plc`` object of ``hotrod tune --json``).
     name : str
         Name in the vendor's manual.
+    label : str
+        Short name ``hotrod tune`` prints.
     manual : str
         Reference manual(s) the units come from.
     gain : callable
@@ -231,26 +254,27 @@ class PLCInstruction:
     block : callable or None
         ``(gain, ti_min, td_min, update_s) -> dict`` of further entries after ``update_s``
         (the RS500's control-block words).
-    line : callable
-        ``(entry, plc) -> str``: the line ``hotrod tune`` prints for the entry; ``plc`` is the
-        whole :func:`plc_settings` dict (for its ``pv_span``).
+    line : callable or None
+        ``(entry, plc) -> str``: the line ``hotrod tune`` prints for the entry (``plc`` is the
+        whole :func:`plc_settings` dict); by default ``label: form fields; form fields``.
     """
 
     key: str
     name: str
+    label: str
     manual: str
     gain: Callable[[float, PLCScaling], float]
     forms: tuple[PLCForm, ...]
-    line: Callable[[dict, dict], str]
     flat: bool = False
     block: Callable[[float, float, float, float], dict] | None = None
+    line: Callable[[dict, dict], str] | None = None
 
     def __post_init__(self):
         if self.flat and len(self.forms) != 1:
             raise ValueError(f"instruction {self.key}: a flat entry has exactly one form")
 
     def _forms(self, gain: float, ti_min: float, td_min: float) -> dict:
-        return {form.name: form.fields(gain, ti_min, td_min) for form in self.forms}
+        return {form.name: form.entry(gain, ti_min, td_min) for form in self.forms}
 
     def gains(self, k: float, ti_min: float, td_min: float, scaling: PLCScaling) -> dict:
         """``{form name: fields}`` for an ideal PID (the gain is taken as a magnitude)."""
@@ -266,20 +290,30 @@ class PLCInstruction:
             entry.update(self.block(gain, ti_min, td_min, update_s))
         return entry
 
+    def text(self, entry: dict, plc: dict) -> str:
+        """The line ``hotrod tune`` prints for this instruction's ``entry`` of ``plc``."""
+        if self.line is not None:
+            return self.line(entry, plc)
+        return f"{self.label}: " + "; ".join(f"{form.name} {form.text(entry[form.name])}" for form in self.forms)
+
 
 def _rs500_block(kc: float, ti_min: float, td_min: float, update_s: float) -> dict:
     words, in_range = _rs500_words(kc, ti_min, td_min, update_s)
     return {"words_rg1": words, "in_range": in_range}
 
 
-def _logix_pid_independent(kc: float, ti_min: float, td_min: float) -> dict:
-    kp, ki_per_min, kd_min = ideal_to_parallel(kc, ti_min, td_min)
-    return {"kp": kp, "ki_per_s": ki_per_min / SECONDS_PER_MINUTE, "kd_s": kd_min * SECONDS_PER_MINUTE}
+def _rs500_line(rs: dict, plc: dict) -> str:
+    return (f"RS500 PID: Kc {rs['kc']:.4g} (unitless, PV span {plc['pv_span']:g}), "
+            f"Ti {rs['ti_min']:.4g} min/repeat, Td {rs['td_min']:.4g} min, update {rs['update_s']:g} s")
 
 
-def _logix_pide_independent(kc: float, ti_min: float, td_min: float) -> dict:
-    kp, ki_per_min, kd_min = ideal_to_parallel(kc, ti_min, td_min)
-    return {"pgain": kp, "igain_per_min": ki_per_min, "dgain_min": kd_min}
+def _dependent(gain: float, ti_min: float, td_min: float) -> tuple[float, float, float]:
+    return gain, ti_min, td_min
+
+
+def _per_second(gain: float, ti_min: float, td_min: float) -> tuple[float, float, float]:
+    kp, ki_per_min, kd_min = ideal_to_parallel(gain, ti_min, td_min)
+    return kp, ki_per_min / SECONDS_PER_MINUTE, kd_min * SECONDS_PER_MINUTE
 
 
 def _percent_span(k: float, scaling: PLCScaling) -> float:
@@ -288,34 +322,27 @@ def _percent_span(k: float, scaling: PLCScaling) -> float:
 
 #: SLC 500 / MicroLogix PID: dependent form on scaled counts, unitless gain, control-block words.
 RS500_PID = PLCInstruction(
-    key="rs500", name="RSLogix 500 PID", manual="1747-RM001, 1762-RM001",
+    key="rs500", name="RSLogix 500 PID", label="RS500 PID", manual="1747-RM001, 1762-RM001",
     gain=lambda k, sc: rs500_gain(k, sc.pv_span, sc.input_counts, sc.output_counts, sc.cv_span),
-    forms=(PLCForm("dependent", lambda kc, ti, td: {"kc": kc, "ti_min": ti, "td_min": td}),),
-    flat=True, block=_rs500_block,
-    line=lambda rs, plc: (f"RS500 PID: Kc {rs['kc']:.4g} (unitless, PV span {plc['pv_span']:g}), "
-                          f"Ti {rs['ti_min']:.4g} min/repeat, Td {rs['td_min']:.4g} min, update {rs['update_s']:g} s"))
+    forms=(PLCForm("dependent", (PLCField("kc", "Kc"), PLCField("ti_min", "Ti", "min/repeat"),
+                                 PLCField("td_min", "Td", "min")), _dependent),),
+    flat=True, block=_rs500_block, line=_rs500_line)
 
 #: Logix 5000 PID: gains on % of span; independent Ki in 1/s, Kd in s.
 LOGIX_PID = PLCInstruction(
-    key="logix_pid", name="Logix 5000 PID", manual="1756-RM003", gain=_percent_span,
-    forms=(PLCForm("dependent", lambda kc, ti, td: {"kp": kc, "ki_min_per_repeat": ti, "kd_min": td}),
-           PLCForm("independent", _logix_pid_independent)),
-    line=lambda e, plc: (f"Logix PID: dependent Kc {e['dependent']['kp']:.4g}, "
-                        f"Ti {e['dependent']['ki_min_per_repeat']:.4g} min/repeat, "
-                        f"Td {e['dependent']['kd_min']:.4g} min; independent Kp {e['independent']['kp']:.4g}, "
-                        f"Ki {e['independent']['ki_per_s']:.4g} 1/s, Kd {e['independent']['kd_s']:.4g} s"))
+    key="logix_pid", name="Logix 5000 PID", label="Logix PID", manual="1756-RM003", gain=_percent_span,
+    forms=(PLCForm("dependent", (PLCField("kp", "Kc"), PLCField("ki_min_per_repeat", "Ti", "min/repeat"),
+                                 PLCField("kd_min", "Td", "min")), _dependent),
+           PLCForm("independent", (PLCField("kp", "Kp"), PLCField("ki_per_s", "Ki", "1/s"),
+                                   PLCField("kd_s", "Kd", "s")), _per_second)))
 
 #: Logix 5000 PIDE: error in % of span; independent IGain in 1/min, DGain in min.
 LOGIX_PIDE = PLCInstruction(
-    key="logix_pide", name="Logix 5000 PIDE", manual="1756-RM006", gain=_percent_span,
-    forms=(PLCForm("dependent", lambda kc, ti, td: {"pgain": kc, "igain_min_per_repeat": ti, "dgain_min": td}),
-           PLCForm("independent", _logix_pide_independent)),
-    line=lambda e, plc: (f"Logix PIDE: dependent PGain {e['dependent']['pgain']:.4g}, "
-                        f"IGain {e['dependent']['igain_min_per_repeat']:.4g} min/repeat, "
-                        f"DGain {e['dependent']['dgain_min']:.4g} min; "
-                        f"independent PGain {e['independent']['pgain']:.4g}, "
-                        f"IGain {e['independent']['igain_per_min']:.4g} 1/min, "
-                        f"DGain {e['independent']['dgain_min']:.4g} min"))
+    key="logix_pide", name="Logix 5000 PIDE", label="Logix PIDE", manual="1756-RM006", gain=_percent_span,
+    forms=(PLCForm("dependent", (PLCField("pgain", "PGain"), PLCField("igain_min_per_repeat", "IGain", "min/repeat"),
+                                 PLCField("dgain_min", "DGain", "min")), _dependent),
+           PLCForm("independent", (PLCField("pgain", "PGain"), PLCField("igain_per_min", "IGain", "1/min"),
+                                   PLCField("dgain_min", "DGain", "min")), ideal_to_parallel)))
 
 #: Every instruction, in the order of :func:`plc_settings` (and of ``hotrod tune``'s lines).
 INSTRUCTIONS: tuple[PLCInstruction, ...] = (RS500_PID, LOGIX_PID, LOGIX_PIDE)
@@ -351,4 +378,4 @@ def plc_settings(k: float, ti_min: float, td_min: float, update_s: float, *, pv_
 
 def plc_lines(plc: dict) -> list[str]:
     """One line per instruction of a :func:`plc_settings` dict (what ``hotrod tune`` prints)."""
-    return [instruction.line(plc[instruction.key], plc) for instruction in INSTRUCTIONS]
+    return [instruction.text(plc[instruction.key], plc) for instruction in INSTRUCTIONS]
