@@ -13,8 +13,8 @@ import json
 import numpy as np
 import pytest
 
-from hotrod_nlp.diagnosis.diagnose import ALL, diagnose
-from hotrod_nlp.diagnosis.extensions import EFFECT_PARAMETER
+from hotrod_nlp.diagnosis.causes import cause_ids, effect_parameter
+from hotrod_nlp.diagnosis.diagnose import diagnose
 from problems.hidden import CAUSES, hidden_problem
 
 EFFECT_RTOL = 0.2  # issue 4 target: effect magnitude within 20 % of the truth
@@ -32,7 +32,7 @@ def _diagnosis(problem, **kw):
 def _effect_error(diagnosis, problem):
     """Relative error of the fitted effect parameter against the plant's truth."""
     cause = problem.cause
-    name = EFFECT_PARAMETER[cause]
+    name = effect_parameter(cause)
     cand = diagnosis.candidate(cause)
     truth = problem.truth[name]
     if cause == "extra_lag":
@@ -77,7 +77,7 @@ def test_json_keys_are_the_issue_interface():
     assert {"model", "mse"} <= set(out["baseline"])
     assert all(set(f) >= {"test", "statistic", "threshold", "verdict", "text"} for f in out["findings"])
     assert all(set(c) >= {"cause", "mse", "validation_mse", "aic", "params", "stderr"} for c in out["candidates"])
-    assert out["cause"] in ALL + ("none",)
+    assert out["cause"] in cause_ids() + ("none",)
     assert set(out["gain"]) >= {"mse_ratio", "validation_mse_ratio", "aic_delta"}
     assert isinstance(out["explanation"], str) and out["explanation"]
 

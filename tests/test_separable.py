@@ -9,7 +9,7 @@ import pytest
 
 import hotrod_nlp.ident.separable as separable
 from hotrod_nlp.ident import shooting
-from hotrod_nlp.diagnosis.extensions import NONLINEAR_LOSS
+from hotrod_nlp.diagnosis.causes.nonlinear_loss import NONLINEAR_LOSS
 from hotrod_nlp.ident.models import SOPDT
 
 

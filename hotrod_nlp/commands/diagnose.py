@@ -4,27 +4,27 @@ from __future__ import annotations
 
 from hotrod_nlp.commands.common import (Progress, add_log_arguments, add_output_arguments, emit_json, load_log,
                                         with_data_warnings)
+from hotrod_nlp.diagnosis.causes import cause_ids
 
 __all__ = ["add_arguments", "run"]
 
-_CAUSES = ("extra_lag", "nonlinear_loss", "input_nonlinearity", "backlash", "saturation", "ambient_drift",
-           "asymmetric_dynamics")
 
 
 def _causes(text):
     from hotrod_nlp.errors import OptionError
 
     ids = [c.strip() for c in text.split(",") if c.strip()]
-    bad = [c for c in ids if c not in _CAUSES]
+    known = cause_ids()
+    bad = [c for c in ids if c not in known]
     if bad:
-        raise OptionError(f"--causes: unknown cause id(s) {', '.join(bad)}; choose from {', '.join(_CAUSES)}")
+        raise OptionError(f"--causes: unknown cause id(s) {', '.join(bad)}; choose from {', '.join(known)}")
     return tuple(ids)
 
 
 def add_arguments(parser):
     add_log_arguments(parser)
-    parser.add_argument("--causes", default=",".join(_CAUSES), metavar="ID[,ID...]",
-                        help="comma-separated cause ids to consider (default all: " + ", ".join(_CAUSES) + ")")
+    parser.add_argument("--causes", default=",".join(cause_ids()), metavar="ID[,ID...]",
+                        help="comma-separated cause ids to consider (default all: " + ", ".join(cause_ids()) + ")")
     parser.add_argument("--max-fits", type=int, default=3, metavar="K",
                         help="fit the K best-ranked candidates fully (default 3)")
     add_output_arguments(parser)

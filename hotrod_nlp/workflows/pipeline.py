@@ -34,7 +34,7 @@ from dataclasses import dataclass, field
 
 from hotrod_nlp.diagnosis import checks
 from hotrod_nlp.diagnosis import diagnose as diagnose_mod
-from hotrod_nlp.diagnosis.extensions import EXTENSIONS
+from hotrod_nlp.diagnosis import causes
 from hotrod_nlp.errors import HotrodError
 from hotrod_nlp.ident import arx, shooting
 from hotrod_nlp.ident.models import SOPDT
@@ -48,10 +48,6 @@ __all__ = ["Analysis", "analyse", "STAGES"]
 #: The stages whose results an :class:`Analysis` keeps, in the order they run.
 STAGES = ("seed", "arx", "fit", "diagnosis", "tuning")
 
-#: Causes for which the tuned PID is not re-simulated on an extended model: ``none`` names no
-#: extension, and backlash's extension is the SOPDT itself with the play on its input
-#: (``EXTENSIONS["backlash"] is SOPDT``), so its closed loop is the tuning's own.
-_NO_EXTENDED_LOOP = ("none", "backlash")
 
 _SECONDS_PER_MINUTE = SECONDS_PER_UNIT["min"]  # the PID times are in minutes, the plant's in seconds
 
@@ -202,7 +198,10 @@ def _tune(stages, log, model, fit, diagnosis, *, setpoint, start_pv, cv_limits, 
     if tuning is not None:
         pid = tuning.pid
         out["plc"] = plc_settings(pid.kc, pid.ti_min, pid.td_min, update, cv_span=cv_limits[1] - cv_limits[0])
-        if diagnosis is not None and diagnosis.cause not in _NO_EXTENDED_LOOP:
+        # The tuned PID is re-simulated on the named cause's extension when it has a model a closed
+        # loop can run (a CV-transform effect such as backlash has none: its loop is the tuning's own).
+        if diagnosis is not None and diagnosis.cause != "none" \
+                and causes.get(diagnosis.cause).closed_loop_model is not None:
             # The PID is tuned on the SOPDT; the named extension is the better model of the
             # plant, so the same settings are also simulated on it (same scenario).
             say(f"checking the tuned PID on the {diagnosis.cause} model")
@@ -213,7 +212,7 @@ def _tune(stages, log, model, fit, diagnosis, *, setpoint, start_pv, cv_limits, 
 
 def _loop_on_extension(diagnosis, pid, start_pv, setpoint, update, cv_limits):
     """Setpoint step of the tuned PID on the diagnosis' named extension (times in seconds)."""
-    plant = compile_plant(EXTENSIONS[diagnosis.cause], diagnosis.candidate(diagnosis.cause).params)
+    plant = compile_plant(causes.get(diagnosis.cause).closed_loop_model, diagnosis.candidate(diagnosis.cause).params)
     controller = PID(kc=pid.kc, ti=pid.ti_min * _SECONDS_PER_MINUTE, td=pid.td_min * _SECONDS_PER_MINUTE,
                      update=update, cv_limits=tuple(cv_limits))
     return setpoint_step(plant, controller, setpoint, start_pv=start_pv)

@@ -1,0 +1,248 @@
+r"""What a cause is: the declaration the diagnosis, the report, the CLI and the batch iterate over.
+
+A :class:`Cause` holds everything about one physical cause of model error:
+
+- its id and the model that extends the SOPDT by its effect (states, parameters with units,
+  bounds and scales, the right-hand side: a :class:`hotrod_nlp.ident.models.Model`);
+- the effect parameter, its *null* value (the effect absent, so the extension starts at the
+  baseline fit) and the trial magnitudes of the cheap ranking;
+- its residual signature: the residual tests whose failure points to it;
+- the text that explains it, the experiment that separates it from the others, its report label.
+
+Effects on the measured CV alone (``cv_transform``, e.g. backlash) are not written into a
+right-hand side: the transform is applied exactly to the CV data and an outer bounded 1-D
+search on the effect re-solves the SOPDT's cached NLP (see :func:`fit_cv_transform`).
+
+The registry (:func:`register`, :func:`get`, :func:`cause_ids`) keeps the causes in the order
+they were registered; that order is the order of ties in the ranking and of the CLI's list.
+Adding a cause is one module that builds a :class:`Cause` and calls :func:`register` (see
+``docs/architecture.md``); a test may register a toy cause for its duration with
+:func:`registered`.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import math
+from dataclasses import dataclass, field
+from typing import Callable, Iterator
+
+import numpy as np
+from scipy.optimize import minimize_scalar
+
+from hotrod_nlp.errors import OptionError
+from hotrod_nlp.ident.integrate import simulate_output, substeps_for
+from hotrod_nlp.ident.models import SOPDT, Model, Parameter
+from hotrod_nlp.ident.shooting import fit
+from hotrod_nlp.io import log_from_arrays
+
+__all__ = ["Cause", "register", "unregister", "registered", "get", "cause_ids", "effect_parameter",
+           "MIN_LAG_FRACTION", "fit_cv_transform", "with_cv"]
+
+#: Smallest extra lag, as a fraction of the lag it follows (tau3 >= 0.1 tau2; tau1_cool >= 0.1 tau1):
+#: a shorter lag is indistinguishable from dead time and makes the transcription's fixed-step RK4 stiff.
+MIN_LAG_FRACTION = 0.1
+#: Relative tolerance of the outer search on a CV-transform effect, as a fraction of the CV span.
+CV_TRANSFORM_XATOL = 0.005
+#: Upper end of the outer search on a CV-transform effect, as a fraction of the CV span.
+CV_TRANSFORM_MAX_FRACTION = 0.25
+#: Step of the profile-curvature standard error: this fraction of the estimate, at least ...
+PROFILE_STEP_FRACTION = 0.05
+#: ... this much (CV units).
+PROFILE_STEP_MIN = 0.05
+
+
+def _null_start(cause: "Cause", baseline_params: dict, cv) -> dict:
+    return {**baseline_params, cause.effect.name: cause.null_effect(baseline_params, cv)}
+
+
+@dataclass(frozen=True, eq=False)
+class Cause:
+    """One cause of model error the diagnosis can name.
+
+    Attributes
+    ----------
+    id : str
+        The cause id (JSON ``cause``, ``--causes``).
+    model : Model
+        The extension: the SOPDT plus the effect (for a ``cv_transform`` cause, the SOPDT itself).
+    effect : Parameter
+        The effect's parameter; its name is the key of the effect in ``params`` and in the virtual
+        plant's truth (``problems.plant``).
+    null_effect : callable
+        ``null_effect(baseline_params, cv) -> float``: the effect's start value, at (or next to) the
+        SOPDT itself, so the extension's first iterate is the baseline fit.
+    trials : callable
+        ``trials(baseline_params, cv, duration) -> list``: physically plausible magnitudes for the
+        linearised ranking.
+    explanation : str
+        One sentence on the physics, for texts.
+    experiment : str
+        The experiment that separates this cause from the others.
+    signature : tuple of str
+        Residual-test ids (:mod:`hotrod_nlp.diagnosis.residual_tests`) whose failure points here.
+    start : callable, optional
+        ``start(cause, baseline_params, cv) -> dict``: every start value of the extension's fit
+        (default: the baseline's values and the null effect).
+    cv_transform : callable, optional
+        ``cv_transform(cv, effect) -> cv``: an effect on the measured CV alone, applied exactly to the
+        data; the cause is then fitted by :func:`fit_cv_transform`.
+    static_curve : bool
+        A static gain curve: a single step shows one gain, so one step cannot tell it from the others.
+    needs_reversals : bool
+        Only CV reversals show the effect (a record without them cannot test it).
+    label : str
+        Short label for reports (default the id).
+    """
+
+    id: str
+    model: Model
+    effect: Parameter
+    null_effect: Callable[[dict, np.ndarray], float]
+    trials: Callable[[dict, np.ndarray, float], list]
+    explanation: str
+    experiment: str
+    signature: tuple = ()
+    start: Callable[["Cause", dict, np.ndarray], dict] = _null_start
+    cv_transform: Callable[[np.ndarray, float], np.ndarray] | None = None
+    static_curve: bool = False
+    needs_reversals: bool = False
+    label: str = ""
+    metadata: dict = field(default_factory=dict)
+
+    @property
+    def effect_name(self) -> str:
+        return self.effect.name
+
+    # -- the cheap ranking ------------------------------------------------------------------------------
+    def simulate(self, baseline_params: dict, effect: float, cv, h: float) -> np.ndarray:
+        """PV of the extension at the baseline's parameters with the effect at ``effect`` (no fit)."""
+        if self.cv_transform is not None:
+            p = dict(baseline_params)
+            return simulate_output(SOPDT, p, self.cv_transform(cv, effect), h,
+                                   substeps_for([p[k] for k in SOPDT.lag_names], h))
+        p = {**baseline_params, self.effect.name: effect}
+        return simulate_output(self.model, p, cv, h, substeps_for([p[k] for k in self.model.lag_names if k in p], h))
+
+    # -- the full fit ---------------------------------------------------------------------------------
+    def fit(self, log, baseline_params: dict, *, weights=None, progress=None):
+        """Fit the extension on ``log`` started from the baseline; returns ``(fit_result, params, stderr)``."""
+        if self.cv_transform is not None:
+            return fit_cv_transform(self, log, baseline_params, weights, progress, stderr=weights is None)
+        r = fit(log, self.model, start=self.start(self, baseline_params, log.cv), weights=weights,
+                progress=progress)
+        return r, dict(r.params), dict(r.stderr)
+
+    def refit(self, log, params: dict, *, weights, warm=None):
+        """Re-solve the extension near a known solution ``params`` (a validation fold).
+
+        A ``cv_transform`` effect is held at its value in ``params`` and the SOPDT refitted on the
+        transformed CV: one NLP solve instead of a whole outer search (a documented shortcut: one of the
+        parameters is not refitted per fold).
+        """
+        warm_options = {"warm": warm, "search_delay": False} if warm is not None else {}
+        if self.cv_transform is not None:
+            shifted = with_cv(log, self.cv_transform(np.asarray(log.cv, float), params[self.effect.name]))
+            return fit(shifted, SOPDT, start=params, weights=weights, **warm_options)
+        return fit(log, self.model, start=params, weights=weights, **warm_options)
+
+    @property
+    def closed_loop_model(self) -> Model | None:
+        """The model a closed-loop simulation can run, or None when the effect lives outside any
+        right-hand side (a ``cv_transform`` acts on the CV the PLC writes, not on the model)."""
+        return None if self.cv_transform is not None else self.model
+
+
+def with_cv(log, cv):
+    """``log`` with its CV replaced (same time, PV, names, units and source)."""
+    return log_from_arrays(log.time, cv, log.pv, names=log.names, units=dict(log.units), source=log.source)
+
+
+def fit_cv_transform(cause: Cause, log, start: dict, weights, progress, bounds=None, stderr=True):
+    """Outer bounded search on a CV-transform effect; each evaluation re-solves the cached SOPDT NLP.
+
+    Returns ``(fit_result, params, stderr)`` with the effect in ``params`` and its standard error
+    from the profile curvature, :math:`\\mathrm{var}(b) \\approx 2\\sigma^2 / (\\partial^2 \\mathrm{SSE} /
+    \\partial b^2)` (Bates & Watts, *Nonlinear Regression Analysis*, 1988, sec. 6.1).
+    """
+    cv = np.asarray(log.cv, float)
+    span = float(np.ptp(cv)) or 1.0
+    lo, hi = bounds if bounds else (0.0, CV_TRANSFORM_MAX_FRACTION * span)
+    name = cause.effect.name
+    cache: dict[float, object] = {}
+    warm = {"params": dict(start), "fit": None}
+
+    def evaluate(b):
+        b = float(round(b, 6))
+        if b not in cache:
+            if progress:
+                progress(f"fitting {cause.id}: {name} {b:.3g}")
+            # each value re-solves the cached SOPDT NLP warm-started from the previous value's
+            # solution (parameters, dead time and states), so a step costs a few IPOPT iterations
+            r = fit(with_cv(log, cause.cv_transform(cv, b)), SOPDT, start=warm["params"], weights=weights,
+                    warm=warm["fit"])
+            cache[b] = r
+            if r.success:
+                warm["params"], warm["fit"] = dict(r.params), r
+        return cache[b].mse if cache[b].success else float("inf")
+
+    res = minimize_scalar(evaluate, bounds=(lo, hi), method="bounded", options={"xatol": CV_TRANSFORM_XATOL * span})
+    evaluate(float(round(res.x, 6)))
+    evaluate(lo)
+    best_b = min(cache, key=lambda b: (not cache[b].success, cache[b].mse))
+    r = cache[best_b]
+    se = float("nan")
+    if stderr and r.success:
+        delta = max(PROFILE_STEP_FRACTION * best_b, PROFILE_STEP_MIN)
+        n_fit = int(np.sum(weights > 0)) if weights is not None else log.n
+        sse = [evaluate(max(best_b + s * delta, 0.0)) * n_fit for s in (-1, 0, 1)]
+        curvature = (sse[0] - 2 * sse[1] + sse[2]) / delta**2
+        if curvature > 0 and best_b - delta >= 0:
+            se = math.sqrt(2 * r.sigma**2 / curvature)
+    return r, {**r.params, name: best_b}, {**r.stderr, name: se}
+
+
+# ----------------------------------------------------------------------------------------- registry
+
+_REGISTRY: dict[str, Cause] = {}
+
+
+def register(cause: Cause) -> Cause:
+    """Add ``cause`` to the registry (its id must be new); returns it."""
+    if cause.id in _REGISTRY or cause.id == "none":
+        raise ValueError(f"cause id {cause.id!r} is already taken")
+    _REGISTRY[cause.id] = cause
+    return cause
+
+
+def unregister(cause_id: str) -> None:
+    """Remove a cause from the registry (for tests that registered a toy cause)."""
+    _REGISTRY.pop(cause_id, None)
+
+
+@contextlib.contextmanager
+def registered(cause: Cause) -> Iterator[Cause]:
+    """``with registered(toy):`` -- the cause is known to every stage inside the block only."""
+    register(cause)
+    try:
+        yield cause
+    finally:
+        unregister(cause.id)
+
+
+def cause_ids() -> tuple[str, ...]:
+    """Every registered cause id, in registration order (``"none"`` is the verdict, not a cause)."""
+    return tuple(_REGISTRY)
+
+
+def get(cause_id: str) -> Cause:
+    """The registered :class:`Cause` of ``cause_id``."""
+    try:
+        return _REGISTRY[cause_id]
+    except KeyError:
+        raise OptionError(f"unknown cause {cause_id!r}; choose from {', '.join(_REGISTRY)}") from None
+
+
+def effect_parameter(cause_id: str) -> str:
+    """The name of the effect parameter of ``cause_id``."""
+    return get(cause_id).effect.name
