@@ -13,7 +13,8 @@ The estimates used are deliberately crude and robust:
 - PV noise ``sigma`` from the median absolute deviation of second differences,
   ``sigma = 1.4826 * MAD(d2) / sqrt(6)`` (a linear trend cancels in ``d2`` and
   white noise of variance s^2 gives ``var(d2) = 6 s^2``);
-- PV resolution ``q``: the granularity of the logged values (1 for whole degrees);
+- PV resolution ``q``: :func:`hotrod_nlp.diagnosis.noise.pv_resolution`, the one estimator the
+  residual tests use too (1 for whole degrees);
 - a "significant" CV change: a sample-to-sample change larger than
   :data:`CV_CHANGE_FRACTION` of the CV range and 3 times the CV noise.
 """
@@ -21,11 +22,19 @@ The estimates used are deliberately crude and robust:
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
+from typing import Callable
 
 import numpy as np
 
+from hotrod_nlp.diagnosis.noise import pv_resolution
+
 __all__ = [
     "Check",
+    "LogFacts",
+    "DataCheck",
+    "data_check",
+    "data_checks",
     "check_log",
     "CHECK_IDS",
     "STEP_NOISE_RATIO",
@@ -38,9 +47,6 @@ __all__ = [
     "UNITS_MARGIN",
 ]
 
-#: Every id :func:`check_log` can return, in the order it checks them.
-CHECK_IDS = ("no_excitation", "step_too_small", "record_too_short", "cv_at_limits", "pv_frozen",
-             "compression_steps", "closed_loop", "units_implausible")
 
 #: step_too_small: the PV's response (range of the smoothed PV) must exceed this many times max(noise, resolution).
 STEP_NOISE_RATIO = 10.0
@@ -62,6 +68,11 @@ CLOSED_LOOP_RHO = 0.2
 UNITS_MARGIN = 0.05
 #: CV_CHANGE_FRACTION: a CV change counts when larger than this fraction of the CV range.
 CV_CHANGE_FRACTION = 0.05
+#: cv_at_limits: a CV within this fraction of the span of a limit is at it.
+LIMIT_TOLERANCE = 0.005
+#: units_implausible: a sample period outside [MIN_PERIOD, MAX_PERIOD] seconds suggests a wrong time unit.
+MAX_PERIOD = 3600.0
+MIN_PERIOD = 1e-4
 
 _ABSOLUTE_ZERO = {"°f": -459.67, "degf": -459.67, "f": -459.67, "°c": -273.15, "degc": -273.15, "c": -273.15,
                   "k": 0.0}
@@ -101,16 +112,6 @@ def _noise(x) -> float:
     return float(1.4826 * np.median(np.abs(d2 - np.median(d2))) / np.sqrt(6.0))
 
 
-def _granularity(x) -> float:
-    """The coarsest decimal step 10**-k (k = 0..6) of which every value is a multiple (0 if none)."""
-    for k in range(7):
-        step = 10.0 ** -k
-        scaled = x / step
-        if np.all(np.abs(scaled - np.rint(scaled)) <= 1e-6 * np.maximum(1.0, np.abs(scaled)) + 1e-9):
-            return step
-    return 0.0
-
-
 def _runs(flags):
     """(start, stop) of runs of True."""
     if not flags.any():
@@ -135,6 +136,77 @@ def _cv_change_indices(cv):
     return np.flatnonzero(np.abs(np.diff(cv)) > threshold) + 1
 
 
+@dataclass(frozen=True, eq=False)
+class LogFacts:
+    """What every data check reads: the record and the estimates derived from it, each computed once."""
+
+    time: np.ndarray
+    cv: np.ndarray
+    pv: np.ndarray
+    cv_limits: tuple
+    tau: float | None
+    units: dict
+
+    @property
+    def n(self) -> int:
+        return self.time.size
+
+    @property
+    def span(self) -> float:
+        lo, hi = self.cv_limits
+        return hi - lo if hi > lo else 100.0
+
+    @cached_property
+    def excited(self) -> bool:
+        return float(np.ptp(self.cv)) > 1e-9 * max(1.0, float(np.max(np.abs(self.cv))))
+
+    @cached_property
+    def noise(self) -> float:
+        return _noise(self.pv)
+
+    @cached_property
+    def resolution(self) -> float:
+        return pv_resolution(self.pv)
+
+    @cached_property
+    def level(self) -> float:
+        """The smallest PV change that means anything: max(noise, resolution)."""
+        return max(self.noise, self.resolution)
+
+    @cached_property
+    def changes(self) -> np.ndarray:
+        return _cv_change_indices(self.cv)
+
+    @property
+    def period(self) -> float:
+        return float((self.time[-1] - self.time[0]) / (self.n - 1))
+
+
+@dataclass(frozen=True)
+class DataCheck:
+    """One registered data check: ``run(facts) -> list of Check`` (empty when the log passes)."""
+
+    id: str
+    run: Callable[[LogFacts], list]
+    description: str
+
+
+_CHECKS: dict[str, DataCheck] = {}
+
+
+def data_check(check_id: str, description: str):
+    """Register the decorated ``function(facts) -> list[Check]`` as the data check ``check_id``."""
+    def register(function):
+        _CHECKS[check_id] = DataCheck(check_id, function, description)
+        return function
+    return register
+
+
+def data_checks() -> tuple[DataCheck, ...]:
+    """Every registered data check, in the order :func:`check_log` runs them."""
+    return tuple(_CHECKS.values())
+
+
 def check_log(log, *, tau=None, cv_limits=(0.0, 100.0)) -> tuple:
     """Run every data check on ``log``; return the findings as a tuple of :class:`Check`.
 
@@ -155,96 +227,113 @@ def check_log(log, *, tau=None, cv_limits=(0.0, 100.0)) -> tuple:
         Empty when the log looks fit for identification.  Ids: :data:`CHECK_IDS`.
     """
     t = np.asarray(log.time, dtype=float)
-    cv = np.asarray(log.cv, dtype=float)
-    pv = np.asarray(log.pv, dtype=float)
-    n = t.size
-    found = []
-    if n < 3:
+    if t.size < 3:
         return ()
-    lo, hi = (float(cv_limits[0]), float(cv_limits[1]))
-    span = hi - lo if hi > lo else 100.0
-    cv_range = float(np.ptp(cv))
-    pv_range = float(np.ptp(pv))
-    period = float((t[-1] - t[0]) / (n - 1))
-    scale = max(1.0, float(np.max(np.abs(cv))))
+    facts = LogFacts(time=t, cv=np.asarray(log.cv, dtype=float), pv=np.asarray(log.pv, dtype=float),
+                     cv_limits=(float(cv_limits[0]), float(cv_limits[1])), tau=tau,
+                     units=dict(getattr(log, "units", {}) or {}))
+    return tuple(found for check in data_checks() for found in check.run(facts))
 
-    # no_excitation ---------------------------------------------------------------------------
-    excited = cv_range > 1e-9 * scale
-    if not excited:
-        found.append(Check("no_excitation", "error",
-                           f"CV never changes (constant {cv[0]:g}): there is nothing to identify; "
-                           "use a log with a step or other change in the controller output"))
 
-    sigma = _noise(pv)
-    resolution = _granularity(pv)
-    level = max(sigma, resolution)
-    changes = _cv_change_indices(cv)
+# ----------------------------------------------------------------------------- the checks
 
-    # step_too_small --------------------------------------------------------------------------
-    if excited and pv_range > 0:
-        response = float(np.ptp(_smooth(pv, max(3, n // 50))))
-        if level > 0 and response < STEP_NOISE_RATIO * level:
-            found.append(Check("step_too_small", "warning",
-                               f"the PV moves {response:.3g} against noise {sigma:.3g} and resolution "
-                               f"{resolution:.3g} (ratio {response / level:.1f} < {STEP_NOISE_RATIO:g}): "
-                               "make a larger CV step"))
 
-    # record_too_short ------------------------------------------------------------------------
-    if excited and changes.size:
-        last = int(changes[-1])
-        after = float(t[-1] - t[last])
-        if tau is not None and tau > 0:
-            if after < SETTLE_TAUS * tau:
-                found.append(Check("record_too_short", "warning",
-                                   f"the record ends {after:g} s after the last CV change at t = {t[last]:g} s, "
-                                   f"less than {SETTLE_TAUS:g} x tau = {SETTLE_TAUS * tau:g} s: record until the "
-                                   "PV settles"))
-        else:
-            found.extend(_settling_check(t, pv, last, after, level))
+@data_check("no_excitation", "the CV never changes")
+def _no_excitation(f: LogFacts) -> list:
+    if f.excited:
+        return []
+    return [Check("no_excitation", "error",
+                  f"CV never changes (constant {f.cv[0]:g}): there is nothing to identify; "
+                  "use a log with a step or other change in the controller output")]
 
-    # cv_at_limits ----------------------------------------------------------------------------
-    if excited:
-        tol = 0.005 * span
-        for limit, at in ((lo, np.abs(cv - lo) <= tol), (hi, np.abs(cv - hi) <= tol)):
-            runs = _runs(at)
-            if not runs:
-                continue
-            a, b = max(runs, key=lambda r: r[1] - r[0])
-            if b - a >= max(5, LIMIT_FRACTION * n):
-                found.append(Check("cv_at_limits", "warning",
-                                   f"the CV sits at its limit {limit:g} from t = {t[a]:g} to {t[b - 1]:g} s "
-                                   f"({(b - a) / n:.0%} of the record): a clipped output hides what the loop "
-                                   "demanded; identify from the part inside the limits"))
-                break
 
-    # pv_frozen -------------------------------------------------------------------------------
-    if excited:
-        found.extend(_frozen_check(t, cv, pv, n))
+@data_check("step_too_small", "the PV response is small against its noise and resolution")
+def _step_too_small(f: LogFacts) -> list:
+    if not (f.excited and float(np.ptp(f.pv)) > 0):
+        return []
+    response = float(np.ptp(_smooth(f.pv, max(3, f.n // 50))))
+    level = f.level
+    if level > 0 and response < STEP_NOISE_RATIO * level:
+        return [Check("step_too_small", "warning",
+                      f"the PV moves {response:.3g} against noise {f.noise:.3g} and resolution "
+                      f"{f.resolution:.3g} (ratio {response / level:.1f} < {STEP_NOISE_RATIO:g}): "
+                      "make a larger CV step")]
+    return []
 
-    # compression_steps -----------------------------------------------------------------------
-    found.extend(_compression_check(t, pv, resolution))
 
-    # closed_loop -----------------------------------------------------------------------------
-    found.extend(_closed_loop_check(cv, pv, n))
+@data_check("record_too_short", "the record ends before the PV settles after the last CV change")
+def _record_too_short(f: LogFacts) -> list:
+    changes = f.changes
+    if not (f.excited and changes.size):
+        return []
+    t, last = f.time, int(changes[-1])
+    after = float(t[-1] - t[last])
+    if f.tau is not None and f.tau > 0:
+        if after < SETTLE_TAUS * f.tau:
+            return [Check("record_too_short", "warning",
+                          f"the record ends {after:g} s after the last CV change at t = {t[last]:g} s, "
+                          f"less than {SETTLE_TAUS:g} x tau = {SETTLE_TAUS * f.tau:g} s: record until the "
+                          "PV settles")]
+        return []
+    return _settling_check(t, f.pv, last, after, f.level)
 
-    # units_implausible -----------------------------------------------------------------------
-    margin = UNITS_MARGIN * span
+
+@data_check("cv_at_limits", "the CV sits at a limit for a long stretch")
+def _cv_at_limits(f: LogFacts) -> list:
+    if not f.excited:
+        return []
+    lo, hi = f.cv_limits
+    tol = LIMIT_TOLERANCE * f.span
+    for limit, at in ((lo, np.abs(f.cv - lo) <= tol), (hi, np.abs(f.cv - hi) <= tol)):
+        runs = _runs(at)
+        if not runs:
+            continue
+        a, b = max(runs, key=lambda r: r[1] - r[0])
+        if b - a >= max(5, LIMIT_FRACTION * f.n):
+            return [Check("cv_at_limits", "warning",
+                          f"the CV sits at its limit {limit:g} from t = {f.time[a]:g} to {f.time[b - 1]:g} s "
+                          f"({(b - a) / f.n:.0%} of the record): a clipped output hides what the loop "
+                          "demanded; identify from the part inside the limits")]
+    return []
+
+
+@data_check("pv_frozen", "the PV stays constant although the CV moves")
+def _pv_frozen(f: LogFacts) -> list:
+    return _frozen_check(f.time, f.cv, f.pv, f.n) if f.excited else []
+
+
+@data_check("compression_steps", "historian compression stair-steps in the PV")
+def _compression_steps(f: LogFacts) -> list:
+    return _compression_check(f.time, f.pv, f.resolution)
+
+
+@data_check("closed_loop", "CV changes oppose PV changes: the loop was closed")
+def _closed_loop(f: LogFacts) -> list:
+    return _closed_loop_check(f.cv, f.pv, f.n)
+
+
+@data_check("units_implausible", "signals outside what their units allow")
+def _units_implausible(f: LogFacts) -> list:
+    found = []
+    lo, hi = f.cv_limits
+    cv, pv = f.cv, f.pv
+    margin = UNITS_MARGIN * f.span
     if cv.min() < lo - margin or cv.max() > hi + margin:
         found.append(Check("units_implausible", "warning",
                            f"the CV spans {cv.min():g}..{cv.max():g}, outside {lo - margin:g}..{hi + margin:g} "
                            f"for a {lo:g}..{hi:g} output: raw counts or engineering units? Scale the CV to "
                            "percent, or pass its limits (cv_limits)"))
-    unit = (getattr(log, "units", {}) or {}).get("pv")
+    unit = f.units.get("pv")
     zero = _ABSOLUTE_ZERO.get(str(unit).strip().lower()) if unit else None
     if zero is not None and pv.min() < zero:
         found.append(Check("units_implausible", "warning",
                            f"the PV reaches {pv.min():g} {unit}, below absolute zero ({zero:g} {unit}): "
                            "wrong unit or a sentinel value"))
-    if period > 3600.0 or period < 1e-4:
+    if f.period > MAX_PERIOD or f.period < MIN_PERIOD:
         found.append(Check("units_implausible", "warning",
-                           f"the sample period is {period:g} s: was the time column in another unit "
+                           f"the sample period is {f.period:g} s: was the time column in another unit "
                            "(e.g. milliseconds read as seconds)? Pass time_unit"))
-    return tuple(found)
+    return found
 
 
 def _settling_check(t, pv, last, after, level):
@@ -350,3 +439,7 @@ def _closed_loop_check(cv, pv, n):
                       "open-loop fit is biased by the controller's feedback -- put the loop in manual for the step "
                       "test")]
     return []
+
+
+#: Every id :func:`check_log` can return, in the order it checks them.
+CHECK_IDS = tuple(_CHECKS)
