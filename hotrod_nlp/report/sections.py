@@ -1,0 +1,92 @@
+r"""The report's sections: their ids and titles, the overview paragraphs, the note of a stage that did not run.
+
+One document tells the whole story of a log, in the order an engineer reads it:
+
+=================  ===========================================================================
+section id         contents
+=================  ===========================================================================
+``overview``       the log, the named cause, the tuned PID in one paragraph; stages not run
+``data``           CV and PV against time, the automated ARX model and the CasADi (multiple-
+                   shooting) model simulated from the CV alone (figure ``data_model.png``)
+``residuals``      the simulation error against time with the noise floor
+                   :math:`\max(\hat\sigma^2, q^2/12)`, its autocorrelation and its cross-
+                   correlation with the delayed CV moves, with their 99 % bounds
+                   (``residuals.png``)
+``diagnosis``      every residual test (:mod:`hotrod_nlp.diagnosis.residuals`) next to the plot of its
+                   evidence (``finding_<test>.png``) and the diagnosis' verdict
+``validation``     the extended model against the baseline SOPDT on the validation half of
+                   the record: both fitted on the first half only, simulated on the second
+                   (``validation.png``)
+``closed_loop``    the tuned loop's setpoint step (PV, setpoint, CV with its limits) against
+                   the baseline tunings (``closed_loop.png``)
+``parameters``     fitted parameters with standard errors (SOPDT, extended model, ARX, seed)
+``candidates``     the diagnosis' candidate table with its gains over the baseline
+``pid``            the PID settings (tuned and baselines) and the closed-loop metrics
+``plc``            the settings for the RSLogix 500 PID, Logix PID and PIDE instructions
+=================  ===========================================================================
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from hotrod_nlp.report.formatting import fmt, log_units
+
+__all__ = ["SECTIONS", "SECTION_TITLES", "overview_paragraphs", "missing_note"]
+
+#: Section ids of the report, in order (the ``id`` attributes of the HTML sections).
+SECTIONS = ("overview", "data", "residuals", "diagnosis", "validation", "closed_loop",
+            "parameters", "candidates", "pid", "plc")
+
+#: Section id -> heading.
+SECTION_TITLES = {"overview": "Overview", "data": "Data and models",
+                  "residuals": "What the model gets wrong: residuals",
+                  "diagnosis": "Diagnosis: findings and their evidence", "validation": "Extended model out of sample",
+                  "closed_loop": "Tuned closed loop", "parameters": "Parameters", "candidates": "Candidate models",
+                  "pid": "PID settings", "plc": "PLC settings"}
+
+#: Section id -> the pipeline stage it shows (the sections not listed need none).
+_STAGE_OF = {"residuals": "fit", "diagnosis": "diagnosis", "validation": "diagnosis", "closed_loop": "tuning",
+             "candidates": "diagnosis", "pid": "tuning", "plc": "tuning"}
+
+
+def overview_paragraphs(analysis) -> list[str]:
+    """The overview section: the log, the fit, the cause, the PID, the RS500, stages not run, time per stage."""
+    log = analysis.log
+    units = log_units(log)
+    out = [f"Log {log.source}: {log.n} samples at {log.sample_period:g} {units['time']}, CV "
+           f"{np.min(log.cv):g}–{np.max(log.cv):g} {units['cv']}, PV {np.min(log.pv):g}–{np.max(log.pv):g} "
+           f"{units['pv']}."]
+    if analysis.fit is not None:
+        f = analysis.fit
+        p = f.params
+        out.append(f"{f.model.name.upper()} ({'converged' if f.success else 'did NOT converge'}): gain "
+                   f"{fmt(p.get('gain'))}, tau1 {fmt(p.get('tau1'))}, tau2 {fmt(p.get('tau2'))}, dead time "
+                   f"{fmt(p.get('dead_time'))} {units['time']}, ambient {fmt(p.get('ambient'))}; MSE {f.mse:.4g}.")
+    d = analysis.diagnosis
+    if d is not None:
+        out.append(f"Diagnosis: cause = {d.cause}. {d.explanation}")
+    t = analysis.tuning
+    if t is not None:
+        out.append(f"Tuned PID: Kc {t.pid.kc:.4g}, Ti {t.pid.ti_min:.4g} min, Td {t.pid.td_min:.4g} min at "
+                   f"λ = {t.lambda_min:.4g} min (active constraint {t.active_constraint}).")
+    if analysis.plc:
+        rs = analysis.plc["rs500"]
+        out.append(f"RS500 PID: Kc {rs['kc']:.4g}, Ti {rs['ti_min']:.4g} min/repeat, Td {rs['td_min']:.4g} min, "
+                   f"update {rs['update_s']:g} s.")
+    for stage, reason in analysis.errors.items():
+        out.append(f"Stage {stage} not run or failed: {reason}")
+    if analysis.seconds:
+        out.append("Time per stage: " + ", ".join(f"{k} {v:.2f} s" for k, v in analysis.seconds.items()) + ".")
+    return out
+
+
+def missing_note(analysis, section):
+    """The note "Not available: ..." when the stage ``section`` shows did not run (with its reason), else None."""
+    stage = _STAGE_OF.get(section)
+    if stage is None or getattr(analysis, stage, None) is not None:
+        return None
+    reason = analysis.errors.get(stage)
+    if reason is None and stage == "diagnosis" and analysis.fit is not None and analysis.fit.success:
+        reason = "the diagnosis was not run (--no-diagnose, or no converged fit to diagnose)"
+    return f"Not available: the {stage} stage did not run" + (f" ({reason})." if reason else ".")

@@ -1,0 +1,155 @@
+"""The report's tables: parameters, candidate models, PID settings and PLC settings.
+
+:func:`make_tables` gives ``{section: [Table, ...]}`` for the table sections
+(``parameters``, ``candidates``, ``pid``, ``plc``); each :class:`Table` is drawn by
+:mod:`hotrod_nlp.report.render` as HTML or markdown.  One builder per table, each
+returning None when its stage did not run.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+from hotrod_nlp.diagnosis.causes import effect_parameter
+from hotrod_nlp.report.formatting import MISSING, fmt, log_units
+
+__all__ = ["Table", "TABLE_SECTIONS", "make_tables"]
+
+#: Sections that hold tables, in order.
+TABLE_SECTIONS = ("parameters", "candidates", "pid", "plc")
+
+
+class Table(NamedTuple):
+    """One table: its title, column names, rows of cells (text) and a note under it ("" for none)."""
+
+    title: str
+    header: list
+    rows: list
+    note: str
+
+
+def _param_unit(name, units):
+    """The unit of model parameter ``name`` in the log's units ("" when it has none or is unknown)."""
+    pu, cu, tu = units["pv"], units["cv"], units["time"]
+    return {"gain": f"{pu}/{cu}" if pu else f"1/{cu}", "tau1": tu, "tau2": tu, "tau3": tu, "dead_time": tu,
+            "ambient": pu, "loss_quadratic": f"1/{pu}" if pu else "", "cv_exponent": "", "backlash_width": cu,
+            "cv_saturation": cu, "ambient_rate": f"{pu}/{tu}", "tau1_cool": tu}.get(name, "")
+
+
+def _fit_table(fit, units):
+    names = list(fit.model.parameter_names) + ["dead_time"]
+    rows = [[n, fmt(fit.params[n], 6), fmt(fit.stderr.get(n), 3), fmt(fit.stderr_white.get(n), 3),
+             _param_unit(n, units)] for n in names]
+    return Table(
+        f"{fit.model.name.upper()} by multiple shooting ({'converged' if fit.success else 'FAILED'}: "
+        f"{fit.solver.status}, {fit.solver.iterations} iterations)",
+        ["parameter", "value", "std. error", "std. error (Gauss-Newton, white)", "unit"], rows,
+        f"MSE {fit.mse:.4g} over {fit.n} samples. Standard errors are autocorrelation-robust (see docs/fit.md);"
+        " the Gauss-Newton column assumes a white error."
+        + "".join(f" Warning [{i}]: {t}" for i, t in fit.warnings))
+
+
+def _extended_table(diagnosis, units):
+    c = diagnosis.candidate(diagnosis.cause)
+    rows = [[n, fmt(v, 6), fmt(c.stderr.get(n), 3), _param_unit(n, units)] for n, v in c.params.items()]
+    return Table(f"extended model: {c.cause}", ["parameter", "value", "std. error", "unit"],
+                 rows, f"MSE {c.mse:.4g}, validation MSE {fmt(c.validation_mse)}.")
+
+
+def _arx_table(search, units):
+    b = search.best
+    rows = [["T", str(b.T), "samples"], ["d", str(b.d), "samples"], ["gain", fmt(b.gain, 6), _param_unit("gain", units)],
+            ["tau (fast, slow)", ", ".join(fmt(x, 6) for x in b.tau), units["time"]],
+            ["ambient", fmt(b.ambient, 6), units["pv"]], ["implied dead time", fmt(b.dead_time, 4), units["time"]],
+            ["worksheet ISE (decimated)", fmt(b.ise, 6), ""], ["mse_1s (whole record)", fmt(b.mse_1s, 6), ""]]
+    return Table("ARX, T and d chosen automatically (criterion mse_1s)", ["quantity", "value", "unit"], rows,
+                 search.rule)
+
+
+def _seed_table(seed):
+    a = seed.arx
+    rows = [["theta", ", ".join(fmt(x, 7) for x in a.theta)], ["ISE", fmt(a.ise, 7)],
+            ["gain G", fmt(a.gain, 6)], ["tau (s)", ", ".join(fmt(x, 7) for x in a.tau)],
+            ["ambient Ta", fmt(a.ambient, 7)],
+            [f"PID at λ = {seed.lam:g} min", f"K {fmt(seed.pid.k, 7)}, Ti {fmt(seed.pid.ti, 7)} min, "
+                                             f"Td {fmt(seed.pid.td, 7)} min"],
+            ["ISE of the 1 s simulation", fmt(seed.ise_1s, 7)], ["RS500 Kc", fmt(seed.rs500_kc, 7)]]
+    return Table(f"the seed worksheet as written (T = {a.T}, d = {a.d})", ["quantity", "value"],
+                 rows, "" if a.physical else f"not physical: {a.problem}")
+
+
+def _candidates_table(d):
+    b = d.baseline
+    val_b = b.get("validation_mse")
+    rows = [["sopdt (baseline)", MISSING, fmt(b["mse"]), "1", fmt(val_b), "1" if val_b else MISSING, "0", MISSING,
+             MISSING, "baseline"]]
+    for c in d.candidates:
+        name = effect_parameter(c.cause)
+        vr = c.validation_mse / val_b if (c.validation_mse is not None and val_b) else None
+        rows.append([c.cause, fmt(c.score, 3), fmt(c.mse), fmt(c.mse / b["mse"] if b["mse"] else None, 3),
+                     fmt(c.validation_mse), fmt(vr, 3), fmt(c.aic - b["aic"], 5),
+                     f"{name} = {fmt(c.params.get(name))} ± {fmt(c.stderr.get(name), 2)}",
+                     "yes" if c.significant else "no", c.reason])
+    note = (f"Named cause: {d.cause}. " + d.explanation
+            + (f" Experiment that would separate them: {d.suggested_experiment}" if d.suggested_experiment else ""))
+    return Table("candidate extensions (ranked cheaply, the best fitted fully, validated on held-out halves)",
+                 ["model", "rank score", "MSE", "MSE ratio", "validation MSE", "validation ratio", "ΔAIC", "effect",
+                  "significant", "verdict"], rows, note)
+
+
+def _not_fitted_table(d):
+    not_fitted = [f"{c} ({fmt(s, 3)})" for c, s in d.ranking if d.candidate(c) is None]
+    if not not_fitted:
+        return None
+    return Table("ranked but not fitted (remaining error fraction)", ["candidates"], [[", ".join(not_fitted)]], "")
+
+
+def _pid_table(t, units):
+    rows = []
+    for cand in (t.best,) + tuple(t.baselines):
+        r = cand.closed_loop
+        rows.append([cand.name, fmt(cand.lambda_min), fmt(cand.pid.kc, 5), fmt(cand.pid.ti_min, 5),
+                     fmt(cand.pid.td_min, 5), fmt(r.iae, 5), fmt(r.overshoot_pct, 3), fmt(r.max_cv, 4),
+                     fmt(r.min_cv, 4), fmt(r.saturated_s, 3), fmt(cand.ms, 3), ", ".join(cand.violates) or MISSING])
+    return Table(
+        f"PID (ideal form, Kc in {units['cv']} per {units['pv'] or 'PV unit'}, times in minutes)",
+        ["tuning", "λ (min)", "Kc", "Ti (min)", "Td (min)", "IAE", "overshoot %", "CV max", "CV min",
+         "saturated (s)", "Ms", "violates"], rows,
+        f"Setpoint step {t.start_pv:g} → {t.setpoint:g}; λ valid up to {t.lambda_max_min:.4g} min; active "
+        f"constraint: {t.active_constraint}" + ("" if t.feasible else " (no λ meets every constraint)")
+        + ". See docs/tune.md.")
+
+
+def _plc_table(plc):
+    rs = plc["rs500"]
+    rows = [["RSLogix 500 PID", "Kc (unitless)", fmt(rs["kc"], 6)], ["", "Ti (min/repeat)", fmt(rs["ti_min"], 6)],
+            ["", "Td (min)", fmt(rs["td_min"], 6)], ["", "loop update (s)", fmt(rs["update_s"], 4)],
+            ["", "words (RG = 1)", ", ".join(f"{k} {v}" for k, v in rs["words_rg1"].items())],
+            ["", "in range", fmt(rs["in_range"])]]
+    for key, title in (("logix_pid", "Logix PID"), ("logix_pide", "Logix PIDE")):
+        block = plc.get(key) or {}
+        for form in ("dependent", "independent"):
+            for name, value in (block.get(form) or {}).items():
+                rows.append([f"{title} ({form})", name, fmt(value, 6)])
+    rows.append(["control action", "", str(plc.get("action", ""))])
+    return Table("PLC instruction settings", ["instruction", "setting", "value"], rows,
+                 f"PV span {plc.get('pv_span')} (PV units per 16384 counts for the RS500). See docs/tune.md.")
+
+
+def make_tables(analysis) -> dict:
+    """``{section: [Table, ...]}`` for :data:`TABLE_SECTIONS` (an empty list when the stage did not run)."""
+    units = log_units(analysis.log)
+    d = analysis.diagnosis
+    named = d is not None and d.cause != "none"
+    built = {
+        "parameters": [
+            _fit_table(analysis.fit, units) if analysis.fit is not None else None,
+            _extended_table(d, units) if named else None,
+            _arx_table(analysis.arx, units) if analysis.arx is not None else None,
+            _seed_table(analysis.seed) if analysis.seed is not None else None,
+        ],
+        "candidates": [_candidates_table(d), _not_fitted_table(d)] if d is not None else [],
+        "pid": [_pid_table(analysis.tuning, units)] if analysis.tuning is not None else [],
+        "plc": [_plc_table(analysis.plc)] if analysis.plc else [],
+    }
+    return {section: [t for t in built[section] if t is not None] for section in TABLE_SECTIONS}
