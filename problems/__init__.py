@@ -20,6 +20,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from hotrod_nlp.io import log_from_arrays
+from problems.plant import EFFECT_PARAMETER, plant_truth, simulate_plant
+
 __all__ = ["Problem"]
 
 
@@ -48,7 +51,6 @@ class Problem:
         How the CV was designed (``"staircase"``, ``"random_staircase"``,
         ``"prbs"``, ``"step"``, or ``"logged"`` for the real log).
     """
-
     name: str
     log: object
     truth: dict
@@ -70,8 +72,6 @@ class Problem:
         if keys and self.plant is not None:
             head += "; truth " + ", ".join(f"{k}={self.truth[k]:.6g}" for k in keys)
             if self.plant.effect is not None:
-                from problems.plant import EFFECT_PARAMETER
-
                 name = EFFECT_PARAMETER[self.plant.effect]
                 head += f", {name}={self.truth[name]:.6g}"
         return head
@@ -79,9 +79,6 @@ class Problem:
 
 def _build(name, plant, cv, *, rng, description, excitation, time=None, extra=None) -> Problem:
     """Simulate ``plant`` on ``cv`` and wrap the result (shared by the factories)."""
-    from hotrod_nlp.io import log_from_arrays
-    from problems.plant import plant_truth, simulate_plant
-
     cv = np.asarray(cv, dtype=float)
     if time is None:
         time = np.arange(cv.size) * plant.sample_period

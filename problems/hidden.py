@@ -38,15 +38,19 @@ Records are 1-2 h at 1 or 2 s, noise 0.1-0.3 °F, whole-degree PV by default.
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
+from scipy.optimize import least_squares
 
 from problems import Problem, _build
+from problems.plant import EFFECT_PARAMETER, EFFECTS, VirtualHotRod, prbs, simulate_plant, staircase
+from problems.sopdt import random_staircase_levels
 
 __all__ = ["CAUSES", "EXCITATIONS", "hidden_plant", "hidden_excitation", "hidden_problem", "hidden_suite", "sopdt_misfit"]
 
-#: Cause ids, exactly as the diagnosis names them.
-CAUSES = ("extra_lag", "nonlinear_loss", "input_nonlinearity", "backlash", "saturation", "ambient_drift",
-          "asymmetric_dynamics", "none")
+#: Cause ids, exactly as the diagnosis names them: the virtual plant's hidden effects and ``none``.
+CAUSES = EFFECTS + ("none",)
 
 _STATIC = ("nonlinear_loss", "input_nonlinearity", "saturation")
 #: Excitation designs each cause is generated with (the seed cycles through them).
@@ -83,8 +87,6 @@ def _magnitude(cause: str, rng: np.random.Generator, tau1: float) -> float | Non
 def hidden_plant(cause: str, seed: int, *, magnitude: float | None = None, noise_sd: float | None = None,
                  resolution: float = 1.0, sample_period: float | None = None, top_cv: float = 80.0):
     """The plant of :func:`hidden_problem` (without simulating it)."""
-    from problems.plant import EFFECT_PARAMETER, VirtualHotRod
-
     if cause not in CAUSES:
         raise ValueError(f"unknown cause {cause!r}; expected one of {', '.join(CAUSES)}")
     rng = np.random.default_rng([5, CAUSES.index(cause), int(seed)])
@@ -115,10 +117,6 @@ def hidden_excitation(kind: str, n: int, plant, seed: int) -> np.ndarray:
     """CV for a hidden-effect problem: ``staircase`` (the fixed reversal pattern, holds 3.5 tau1),
     ``random_staircase`` (random levels, reversals, holds 3-5 tau1) or ``prbs``
     (levels 15-30 / 65-80 %, clock 0.25-0.45 tau1, drawn from the seed)."""
-    from problems.plant import prbs, staircase
-
-    from problems.sopdt import random_staircase_levels
-
     period = plant.sample_period
     lead = int(round(240.0 / period))
     if kind == "staircase":
@@ -195,12 +193,6 @@ def sopdt_misfit(problem: Problem, *, max_nfev: int = 60) -> dict:
     ``ratio`` = rms^2 / floor^2 (the misfit variance in units of the noise floor)
     and the refitted ``params``.  About 1-10 s per problem: for docs and slow tests.
     """
-    from dataclasses import replace
-
-    from scipy.optimize import least_squares
-
-    from problems.plant import simulate_plant
-
     plant = problem.plant
     base = plant.clean()
     tau3 = plant.tau3 if plant.effect == "extra_lag" else 0.0

@@ -25,9 +25,12 @@ Issue 3's targets for the continuous-time fit are under ``targets``.
 
 from __future__ import annotations
 
+import copy
 import os
 from pathlib import Path
 
+from hotrod_nlp.errors import LogError
+from hotrod_nlp.io import read_log
 from problems import Problem
 
 __all__ = ["WORKSHEET", "HOTROD_TARGETS", "default_shared_dir", "hotrod_problem"]
@@ -70,11 +73,6 @@ def hotrod_problem(shared_dir=None) -> Problem:
     hotrod_nlp.errors.LogError
         When ``<shared_dir>/hotrod/Hotrod.txt`` does not exist (the message names the path).
     """
-    import copy
-
-    from hotrod_nlp.io import read_log
-    from hotrod_nlp.errors import LogError
-
     shared = default_shared_dir() if shared_dir is None else Path(shared_dir)
     path = shared / "hotrod" / "Hotrod.txt"
     if not path.is_file():

@@ -56,6 +56,9 @@ import math
 from dataclasses import dataclass, replace
 
 import numpy as np
+from scipy.integrate import solve_ivp
+
+from hotrod_nlp.io import log_from_arrays
 
 __all__ = [
     "EFFECTS",
@@ -121,7 +124,6 @@ class VirtualHotRod:
         The magnitude of the active effect (see the module table); only the
         parameter of the active effect may be set.
     """
-
     gain: float = 3.78
     tau1: float = 169.5
     tau2: float = 45.0
@@ -422,8 +424,6 @@ def _rhs(plant: VirtualHotRod):
 
 def _simulate_ode(plant, time, w, rtol=1e-11):
     """Piecewise solve_ivp between input switches, output at the sample times."""
-    from scipy.integrate import solve_ivp
-
     period = float(np.median(np.diff(time))) if time.size > 1 else 1.0
     tol = 1e-9 * period
     rhs = _rhs(plant)
@@ -522,8 +522,6 @@ def simulate_log(plant: VirtualHotRod, cv, *, time=None, rng=None, source: str =
     units s, %, °F); ``truth`` is :func:`plant_truth` with the log's sample period.
     ``time`` defaults to ``arange(len(cv)) * plant.sample_period``.
     """
-    from hotrod_nlp.io import log_from_arrays
-
     cv = np.asarray(cv, dtype=float)
     if time is None:
         time = np.arange(cv.size) * plant.sample_period

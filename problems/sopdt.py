@@ -11,9 +11,13 @@ time 5-30 s, ambient 60-90 °F.  The excitation is a staircase with reversals
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
+from scipy.optimize import least_squares
 
 from problems import Problem, _build
+from problems.plant import REVERSAL_LEVELS, VirtualHotRod, simulate_plant, staircase
 
 __all__ = ["random_sopdt_plant", "random_staircase_levels", "sopdt_problem", "sopdt_suite",
            "sopdt_problem_of_length", "reference_fit"]
@@ -21,8 +25,6 @@ __all__ = ["random_sopdt_plant", "random_staircase_levels", "sopdt_problem", "so
 
 def random_sopdt_plant(rng: np.random.Generator, *, noise_sd=0.2, resolution=1.0, sample_period=1.0):
     """A clean :class:`~problems.plant.VirtualHotRod` with plausible random truth."""
-    from problems.plant import VirtualHotRod
-
     tau1 = float(rng.uniform(100.0, 300.0))
     return VirtualHotRod(
         gain=float(rng.uniform(1.5, 5.0)),
@@ -77,8 +79,6 @@ def sopdt_problem(seed: int, *, noise_sd: float = 0.2, resolution: float = 1.0, 
         CV levels (the first is the starting CV); default random (see
         :func:`random_staircase_levels`).
     """
-    from problems.plant import staircase
-
     rng = np.random.default_rng([3, int(seed)])
     plant = random_sopdt_plant(rng, noise_sd=noise_sd, resolution=resolution, sample_period=sample_period)
     levels = random_staircase_levels(rng) if levels is None else [float(v) for v in levels]
@@ -117,8 +117,6 @@ def sopdt_problem_of_length(n: int, *, seed: int = 0, sample_period: float = 1.0
     short ``n`` still contains the first up-step: the lead is 10 % of the record
     or 120 s, whichever is shorter).
     """
-    from problems.plant import REVERSAL_LEVELS, VirtualHotRod, staircase
-
     plant = VirtualHotRod(sample_period=sample_period)
     hold = max(2, int(round(700.0 / sample_period)))
     lead = max(1, min(int(round(120.0 / sample_period)), n // 10))
@@ -139,12 +137,6 @@ def reference_fit(log, start=None) -> dict:
     defaults to the Hot Rod plant's values.  Returns ``params`` (dict), ``mse``,
     ``nfev`` and ``success``.  About 0.5-2 s for a few thousand samples.
     """
-    from dataclasses import replace
-
-    from scipy.optimize import least_squares
-
-    from problems.plant import VirtualHotRod, simulate_plant
-
     names = ("gain", "tau1", "tau2", "dead_time", "ambient")
     base = VirtualHotRod(noise_sd=0.0, resolution=0.0)
     x0 = np.array([(start or {}).get(k, getattr(base, k)) for k in names], dtype=float)
