@@ -23,7 +23,7 @@ from hotrod_nlp.ident.models import Parameter
 from hotrod_nlp.io import log_from_arrays
 from problems.plant import VirtualHotRod, simulate_plant, staircase
 
-TRUE_CURVE = 1.5e-3  # 1/°F: 100 °F above ambient reads 15 °F high
+TRUE_CURVE = 2e-4    # 1/°F: 100 °F above ambient reads 2 °F high, 300 °F above it 18 °F
 NOISE_SD = 0.2       # °F, the Hot Rod's
 EFFECT_RTOL = 0.2    # the issue-4 target for a fitted effect, kept for the toy
 
