@@ -337,7 +337,7 @@ def test_read_speed_is_not_pandas():
     import subprocess
     import sys
 
-    code = "import sys, hotrod_nlp.io.data, hotrod_nlp.diagnosis.checks; print(sorted(m for m in ('pandas','scipy','casadi'," \
+    code = "import sys, hotrod_nlp.io, hotrod_nlp.diagnosis.checks; print(sorted(m for m in ('pandas','scipy','casadi'," \
            "'cvxpy','matplotlib') if m in sys.modules))"
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
     assert out.strip() == "[]"

@@ -1,0 +1,210 @@
+"""Reading trend logs: the registry of file formats and the functions that use it.
+
+:func:`read_log` builds a uniformly sampled :class:`~hotrod_nlp.io.log.Log` from the
+files PLC trend tools and historians write; anything it cannot read *exactly* is refused
+with a :class:`~hotrod_nlp.errors.LogError` naming the file, the 1-based line, the
+column and the fix -- never a silent wrong number.  Whatever the loader changes on
+purpose (masked cells, interpolated gaps, accepted clock jitter, resampling) is written
+to :attr:`Log.notes`.
+
+Each file format is one :class:`Reader` in :data:`READERS`:
+
+- ``rsview``: the RSView/Mathcad-style export of the seed worksheet, ``Date, Time,
+  Millitm, Marker, <CV>, Sts_00, <PV>, Sts_01``;
+- ``table``: any CSV/TSV/semicolon/whitespace table, one row per sample (the Hot Rod
+  TSV ``"time" "CO" "PV"`` among them), columns by name, alias or 0-based index;
+- ``long``: long (tag, time, value) exports, through :func:`read_long_log`.
+
+The loader reads the file into a :class:`~hotrod_nlp.io.table.Table` (separator,
+decimal mark, quoting, BOM and line ends detected), takes the first reader that
+recognises it, and hands the reader's series to :mod:`hotrod_nlp.io.gaps`.  A new
+format is one more declaration in :data:`READERS` (before ``table``, which takes any
+table).  Reading the 1318-row Hot Rod log takes a few milliseconds: no pandas, no
+heavy imports.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Callable
+
+from hotrod_nlp.errors import LogError
+from hotrod_nlp.io.gaps import JITTER_TOLERANCE, SENTINELS, longest
+from hotrod_nlp.io.log import Log
+from hotrod_nlp.io.long import read_long
+from hotrod_nlp.io.options import ReadOptions, check_options
+from hotrod_nlp.io.outputs import register_input
+from hotrod_nlp.io.table import Table, read_table
+from hotrod_nlp.io.wide import is_rsview, read_rsview, read_wide
+
+__all__ = ["Reader", "READERS", "reader_named", "read_log", "read_log_segments", "read_long_log"]
+
+
+@dataclass(frozen=True)
+class Reader:
+    """One file format the loader reads.
+
+    Attributes
+    ----------
+    name : str
+        Short name (``"rsview"``, ``"table"``, ``"long"``).
+    summary : str
+        What the format looks like, in a few words.
+    recognises : callable or None
+        ``recognises(table) -> bool``: whether :func:`read_log` reads ``table`` with this
+        reader.  :func:`read_log` tries :data:`READERS` in order.  None: never chosen by
+        :func:`read_log`, only by name (the format needs arguments it does not take, such
+        as the long format's tags).
+    read : callable
+        ``read(table, columns, opts) -> list of Log``: the segments of the table.
+        ``columns`` is a dict of the column and tag choices (``time``, ``cv``, ``pv`` for
+        the wide formats), ``opts`` a :class:`~hotrod_nlp.io.options.ReadOptions`.
+    """
+
+    name: str
+    summary: str
+    recognises: Callable[[Table], bool] | None
+    read: Callable[[Table, dict, ReadOptions], list]
+
+
+def _any_table(table: Table) -> bool:
+    return True
+
+
+#: The file formats, in the order :func:`read_log` tries them.
+READERS = (
+    Reader("rsview", "RSView/Mathcad-style export: Date, Time, Millitm, Marker, <CV>, Sts_00, <PV>, Sts_01",
+           recognises=is_rsview, read=read_rsview),
+    Reader("table", "a table with a header line, one row per sample (CSV, TSV, ';', '|', whitespace)",
+           recognises=_any_table, read=read_wide),
+    Reader("long", "a long export, one row per tag and sample (tag, time, value); read by read_long_log",
+           recognises=None, read=read_long),
+)
+
+
+def reader_named(name: str) -> Reader:
+    """The :data:`READERS` entry called ``name`` (KeyError when there is none)."""
+    for reader in READERS:
+        if reader.name == name:
+            return reader
+    raise KeyError(name)
+
+
+def _load(path, columns: dict, opts: ReadOptions, reader: Reader | None = None) -> list:
+    """Check the options, read ``path`` into a table and read it with ``reader`` (default: the first that
+    recognises it); returns the Log segments."""
+    check_options(opts, str(path))
+    table = read_table(path, opts)
+    register_input(path)
+    if reader is None:
+        reader = next(r for r in READERS if r.recognises is not None and r.recognises(table))
+    return reader.read(table, columns, opts)
+
+
+def read_log(path, time=None, cv=None, pv=None, *, resample=None, time_unit=None, delimiter=None, decimal=None,
+             encoding=None, mask_bad_cells=False, mask_sentinels=False, sentinels=SENTINELS, max_gap=None,
+             gap="interpolate", jitter_tolerance=JITTER_TOLERANCE) -> Log:
+    """Read a trend log file into a uniformly sampled :class:`Log`.
+
+    Parameters
+    ----------
+    path : str or path-like
+        The log: CSV/TSV/semicolon/whitespace table with a header line, or the
+        RSView/Mathcad-style export (Date, Time, Millitm, Marker, values, Sts_nn).
+    time, cv, pv : str or int, optional
+        Column by header name (case-insensitive, a trailing ``(unit)`` may be omitted) or
+        0-based index.  Default: the aliases :data:`~hotrod_nlp.io.columns.TIME_ALIASES`,
+        :data:`~hotrod_nlp.io.columns.CV_ALIASES`, :data:`~hotrod_nlp.io.columns.PV_ALIASES`;
+        in the RSView export the two value columns are CV then PV.
+    resample : float, optional
+        Resample to this period in seconds: CV by zero-order hold (it is a held
+        controller output), PV by linear interpolation.  Only when asked; a
+        non-uniform log is otherwise refused.
+    time_unit : {'s', 'ms', 'min', 'h'} or float, optional
+        Unit of numeric time cells (a name of :mod:`hotrod_nlp.io.units`, or seconds per
+        unit).  Default: from the header (``time (ms)``, ``time_ms``), else seconds.
+        :attr:`Log.time` is always seconds.
+    delimiter, decimal, encoding : str, optional
+        Override detection of the separator, decimal mark (``'.'`` or ``','``) and encoding.
+    mask_bad_cells : bool
+        Treat status text (``Bad Input``, ``I/O Timeout``, ``#N/A``), blank/NaN cells
+        and values flagged by an ``Sts_nn`` column in the CV/PV columns as gaps,
+        instead of refusing them.
+    mask_sentinels : bool
+        Treat the :data:`~hotrod_nlp.io.gaps.SENTINELS` (32767, -32768; option
+        ``sentinels``) as gaps instead of refusing them.
+    max_gap : float, optional
+        Longest gap in seconds (interval between valid samples) that is filled, PV
+        linearly and CV held.  Without it any gap is refused.
+    gap : {'interpolate', 'split'}
+        What to do with a gap longer than ``max_gap``: refuse (``'interpolate'``), or
+        split the record there and keep the longest segment (``'split'``; all
+        segments: :func:`read_log_segments`).
+    jitter_tolerance : float
+        Largest accepted deviation of a time stamp from the uniform grid, as a fraction
+        of the period (default :data:`~hotrod_nlp.io.gaps.JITTER_TOLERANCE`).  Accepted
+        jitter replaces the stamps by the fitted grid and says so in :attr:`Log.notes`.
+
+    Returns
+    -------
+    Log
+
+    Raises
+    ------
+    LogError
+        For any input that cannot be read exactly: the message names the file, the
+        1-based line (header = line 1), the column and the fix.
+    """
+    opts = ReadOptions(resample, time_unit, delimiter, decimal, encoding, mask_bad_cells, mask_sentinels,
+                       tuple(sentinels or ()), max_gap, gap, jitter_tolerance)
+    return longest(_load(path, {"time": time, "cv": cv, "pv": pv}, opts))
+
+
+def read_log_segments(path, time=None, cv=None, pv=None, **options) -> tuple:
+    """Like :func:`read_log` with ``gap='split'``: every segment between gaps longer than ``max_gap``.
+
+    Parameters
+    ----------
+    path, time, cv, pv
+        As for :func:`read_log`.
+    **options
+        As for :func:`read_log`; ``max_gap`` is required.
+
+    Returns
+    -------
+    tuple of Log
+        In time order.
+    """
+    options.setdefault("gap", "split")
+    if options.get("max_gap") is None:
+        raise LogError("read_log_segments needs max_gap (the longest gap to fill, in seconds)", path=str(path),
+                       fix="pass max_gap=S")
+    return tuple(_load(path, {"time": time, "cv": cv, "pv": pv}, ReadOptions(**options)))
+
+
+def read_long_log(path, cv_tag, pv_tag, *, tag=None, time=None, value=None, **options) -> Log:
+    """Pivot a long (tag, time, value) export into a :class:`Log`.
+
+    Historians often export one row per tag and sample.  The PV tag's time stamps
+    become the time axis; the CV at each of them is the CV tag's most recent value at
+    or before it (a controller output holds between its samples).  Rows of other tags
+    are ignored (counted in :attr:`Log.notes`).
+
+    Parameters
+    ----------
+    path : str or path-like
+    cv_tag, pv_tag : str
+        The tag names of the controller output and the process value (exact, case-insensitive).
+    tag, time, value : str or int, optional
+        The tag, time and value columns (name or 0-based index); default by alias
+        (tag/tagname/name/point, time/timestamp, value/val).
+    **options
+        As for :func:`read_log` (``time_unit``, ``resample``, ``max_gap``, masking, ...).
+
+    Returns
+    -------
+    Log
+        The longest segment.
+    """
+    columns = {"cv_tag": cv_tag, "pv_tag": pv_tag, "tag": tag, "time": time, "value": value}
+    return longest(_load(path, columns, ReadOptions(**options), reader_named("long")))
