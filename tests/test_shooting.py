@@ -163,7 +163,10 @@ def test_options_fit_the_hot_rod(hotrod_log, hold, ic):
 
 
 def test_failed_solve_is_reported_as_failed(hotrod_log):
+    shooting.get_problem(SOPDT, hotrod_log.n)
+    built = shooting.cached_problems()
     r = shooting.fit(hotrod_log, max_iter=2)
+    assert shooting.cached_problems() == built  # another iteration limit re-uses the NLP (new solvers only)
     assert not r.success
     assert r.warnings[0][0] == "not_converged"
     assert "NOT a fit" in r.summary() or "FAILED" in r.summary()
@@ -180,6 +183,40 @@ def test_nlp_built_once_and_resolved_with_new_data(hotrod_log, hotrod_fit):
     # MSE is over the fitted (weight > 0) samples only
     fitted = half.residuals[: hotrod_log.n // 2]
     assert half.mse == pytest.approx(float(np.mean(fitted**2)), rel=1e-9)
+
+
+def test_result_names_its_nlp_by_key(hotrod_log, hotrod_fit):
+    import dataclasses
+
+    # the result holds no live NLP, only the key to find it again in the cache
+    assert not any(isinstance(getattr(hotrod_fit, f.name), shooting.ShootingProblem)
+                   for f in dataclasses.fields(hotrod_fit))
+    assert hotrod_fit.problem_key == shooting.ProblemKey(SOPDT, hotrod_log.n, "zoh", "steady", 1)
+    assert hotrod_fit.problem is shooting.get_problem(SOPDT, hotrod_log.n)
+
+
+def test_problem_cache_is_bounded_and_clearable():
+    cache = shooting.ProblemCache(max_size=2)
+    keys = [shooting.ProblemKey(FOPDT, n) for n in (10, 11, 12)]
+    first = cache.get(keys[0])
+    assert cache.get(keys[0]) is first and cache.built == 1
+    cache.get(keys[1])
+    cache.get(keys[0])           # used last: keys[1] is now the least recently used
+    cache.get(keys[2])
+    assert len(cache) == 2 and keys[1] not in cache and keys[0] in cache and cache.built == 3
+    cache.clear()
+    assert len(cache) == 0 and cache.get(keys[0]) is not first and cache.built == 4
+    with pytest.raises(ValueError):
+        shooting.ProblemCache(max_size=0)
+
+
+def test_warning_registry():
+    from hotrod_nlp.ident import fit_warnings
+
+    ids = [w.id for w in fit_warnings.REGISTRY]
+    assert len(ids) == len(set(ids)) and ids[0] == "not_converged"
+    assert fit_warnings.severity("not_converged") == "error"
+    assert {fit_warnings.severity(i) for i in ids[1:]} == {"warning"}
 
 
 def test_simulate_reproduces_fitted_trajectory(hotrod_log, hotrod_fit):

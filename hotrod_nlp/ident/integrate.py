@@ -27,7 +27,7 @@ import numpy as np
 
 from hotrod_nlp.ident.models import DEAD_TIME, Model
 
-__all__ = ["MAX_SUBSTEPS", "rk4_piece", "substeps_for", "simulate_output", "clear_simulators"]
+__all__ = ["MAX_SUBSTEPS", "rk4_piece", "substeps_for", "delayed_inputs", "simulate_output", "clear_simulators"]
 
 #: Largest number of RK4 steps per piece (a lag shorter than h/4 is dead time to the data).
 MAX_SUBSTEPS = 8
@@ -62,6 +62,24 @@ def rk4_piece(rhs, x, u_start, u_end, p, t0, duration, substeps):
 def substeps_for(lags, h: float) -> int:
     """RK4 steps per piece for lags ``lags`` at sample period ``h`` (see the module docstring)."""
     return int(min(MAX_SUBSTEPS, max(1, math.ceil(2 * h / max(min(lags), 1e-9)))))
+
+
+def delayed_inputs(cv, m: int):
+    """``(u_before, u_at, u_after)``: ``cv[k-m-1]``, ``cv[k-m]``, ``cv[k-m+1]`` for every interval
+    ``k = 0 .. len(cv)-2`` of a record delayed by ``m`` whole samples.
+
+    With a fractional dead time ``(m + phi) h`` interval ``k`` sees ``u_before`` for its first
+    ``phi h`` and ``u_at`` for the rest (zero-order hold); ``u_after`` is the next sample, which
+    linear interpolation needs.  Before the record the input holds its first value, and indices
+    past the end hold the last one.
+    """
+    n = len(cv)
+    k = np.arange(n - 1)
+
+    def at(j):
+        return cv[np.clip(j, 0, n - 1)]
+
+    return at(k - m - 1), at(k - m), at(k - m + 1)
 
 
 _SIMULATORS: dict = {}
@@ -115,8 +133,8 @@ def simulate_output(model: Model, params, cv, h: float, substeps: int) -> np.nda
         if np.max(np.abs(step)) < _NEWTON_TOLERANCE * (1 + np.max(np.abs(x))):
             break
     k = np.arange(n - 1)
-    idx = lambda j: cv[np.clip(j, 0, n - 1)]  # noqa: E731 - pre-history held at cv[0]
-    X = sim(x, ca.repmat(pvec, 1, n - 1), ca.repmat(phi, 1, n - 1), idx(k - m - 1)[None, :],
-            idx(k - m)[None, :], (h * k)[None, :], ca.repmat(h, 1, n - 1))
+    u_before, u_at, _ = delayed_inputs(cv, m)
+    X = sim(x, ca.repmat(pvec, 1, n - 1), ca.repmat(phi, 1, n - 1), u_before[None, :],
+            u_at[None, :], (h * k)[None, :], ca.repmat(h, 1, n - 1))
     X = np.hstack([x.reshape(-1, 1), np.array(X)])
     return np.array(y(X, ca.repmat(pvec, 1, n))).ravel()

@@ -43,46 +43,134 @@ NLP's own constraint Jacobian by the implicit-function theorem: with
 (one sparse, banded solve).  Reference: Bard, *Nonlinear Parameter Estimation*
 (1974), ch. 7; Bock, "Recent advances in parameter identification techniques
 for ODE" (1983) for multiple shooting in parameter estimation.
+
+Building and caching
+--------------------
+An NLP (:class:`ShootingProblem`) depends only on a :class:`ProblemKey` -- model, number
+of samples, hold, initial condition, RK4 steps -- and is kept in a bounded cache
+(:class:`ProblemCache`, :func:`get_problem`); the data of a fit are NLP parameters, so
+another log of the same length, another integer delay or other weights re-solve the
+same NLP.  A :class:`FitResult` keeps only the key of its NLP and finds it again in the
+cache when it simulates.  The plain-words warnings of a fit are declared in
+:mod:`hotrod_nlp.ident.fit_warnings`.
 """
 
 from __future__ import annotations
 
 import math
 import time as _time
-from dataclasses import dataclass, field
+from collections import OrderedDict
+from dataclasses import dataclass, field, replace
 from typing import Callable, Mapping
 
 import casadi as ca
 import numpy as np
 
-from hotrod_nlp.errors import FitError, OptionError
-from hotrod_nlp.ident.integrate import rk4_piece, substeps_for
+from hotrod_nlp.errors import HotrodError, OptionError
+from hotrod_nlp.ident import arx
+from hotrod_nlp.ident.fit_warnings import PHI_AT_BOUND, FitFacts, fit_warnings, severity
+from hotrod_nlp.ident.integrate import delayed_inputs, rk4_piece, substeps_for
 from hotrod_nlp.ident.models import DEAD_TIME, SOPDT, Model
+from hotrod_nlp.ident.separable import Element, SeparableNLP
+from hotrod_nlp.io import require_excitation
 
 __all__ = [
     "cached_problems",
     "ShootingProblem",
+    "ProblemKey",
+    "ProblemCache",
+    "problem_cache",
     "SolverInfo",
     "FitResult",
     "fit",
     "get_problem",
     "HOLDS",
     "INITIAL_CONDITIONS",
+    "DEFAULT_MAX_ITER",
+    "PROBLEM_CACHE_SIZE",
+    "FRACTION_START_MARGIN",
 ]
 
 HOLDS = ("zoh", "linear")
 INITIAL_CONDITIONS = ("steady", "free", "rest")
 
-# Warning thresholds (documented in docs/fit.md).
-TAU_EQUAL_RTOL = 0.05          # |tau1 - tau2| / tau1 below this (or below 3 standard errors): not separable
-HIGH_CORRELATION = 0.95        # |corr| above this: parameters trade off
-SETTLE_FACTOR = 3.0            # record after last CV change shorter than 3 x (sum of lags)
-PHI_AT_BOUND = 1e-4            # a dead-time fraction this close to 0 or 1 is at its bound (interior point)
+#: IPOPT iteration limit per solve (``fit(max_iter=...)``).
+DEFAULT_MAX_ITER = 300
+#: Most NLPs :data:`problem_cache` keeps, the least recently used dropped first.  The whole
+#: pipeline on one log builds four (the SOPDT and three extensions of the diagnosis).
+PROBLEM_CACHE_SIZE = 16
+#: A start of the dead-time fraction is kept this far inside [0, 1]: an interior-point solve
+#: started on the bound of the fraction would first have to push it off.
+FRACTION_START_MARGIN = 0.02
+#: The restart when IPOPT fails, as :class:`SolverInfo` names it.
+RESTART_FALLBACK = "restart from data-initialised states"
+#: A scaled parameter this close to a bound (relative, at least absolute) is at the bound.
+BOUND_RTOL = 1e-6
+#: With integer delay 0, a fraction below this puts the dead time on its lower bound 0.
+ZERO_DEAD_TIME_FRACTION = 1e-6
+#: Relative cut-off of the pseudo-inverse of the Gauss-Newton matrix.
+PINV_RCOND = 1e-12
+#: The Newey-West bandwidth is the lag where the residual autocorrelation first drops below this.
+ACF_CUTOFF = 0.05
+#: Start values are lifted this much (relative) above a lower bound, off the bound.
+START_ABOVE_BOUND = 1e-9
+#: Newton's method for the steady state: at most this many iterations, until the step is below
+#: this relative tolerance.
+STEADY_STATE_ITERATIONS = 50
+STEADY_STATE_TOLERANCE = 1e-12
+#: IPOPT's wall-time limit per solve is WALL_TIME_BASE + WALL_TIME_PER_SAMPLE * n seconds: a badly
+#: posed extension must end with a status, never hang the caller.
+WALL_TIME_BASE = 60.0
+WALL_TIME_PER_SAMPLE = 0.01
+
+# IPOPT's options for every solve, in the order they are set; the iteration limit and the wall
+# time are added per problem (see _ipopt_options).
+_IPOPT_TOLERANCES = {"ipopt.tol": 1e-9, "ipopt.acceptable_tol": 1e-6}
+# The same NLP for re-solves near a known solution (the next integer delay): start from its
+# primal-dual point with a small barrier parameter instead of IPOPT's cold start.
+_WARM_START_OPTIONS = {"ipopt.warm_start_init_point": "yes", "ipopt.mu_init": 1e-5,
+                       "ipopt.warm_start_bound_push": 1e-6, "ipopt.warm_start_mult_bound_push": 1e-6}
+
+
+def _ipopt_options(n: int, max_iter: int) -> dict:
+    """IPOPT's options for an NLP of ``n`` samples with iteration limit ``max_iter``."""
+    return {
+        "ipopt.print_level": 0,
+        "print_time": False,
+        "ipopt.sb": "yes",
+        **_IPOPT_TOLERANCES,
+        "ipopt.max_iter": int(max_iter),
+        "ipopt.linear_solver": "mumps",
+        # QAMD ordering treats the dense parameter rows of the KKT matrix as quasi-dense:
+        # 1.6x faster than MUMPS's automatic choice at N = 16000
+        "ipopt.mumps_pivot_order": 6,
+        "ipopt.max_wall_time": float(WALL_TIME_BASE + WALL_TIME_PER_SAMPLE * n),
+    }
+
+
+def _start_fraction(phi):
+    """A start of the dead-time fraction, kept :data:`FRACTION_START_MARGIN` inside [0, 1]."""
+    return min(max(phi, FRACTION_START_MARGIN), 1 - FRACTION_START_MARGIN)
 
 
 @dataclass(frozen=True)
 class SolverInfo:
-    """What IPOPT reported."""
+    """What IPOPT reported.
+
+    Attributes
+    ----------
+    status : str
+        IPOPT's return status of the solve the result comes from.
+    success : bool
+    iterations : int
+        IPOPT iterations over every solve of the fit.
+    seconds : float
+        Wall time of the solves.
+    attempts : int
+        IPOPT solves (integer delays and restarts).
+    fallback : str or None
+        :data:`RESTART_FALLBACK` when a failed solve was restarted.
+    """
 
     status: str
     success: bool
@@ -92,6 +180,7 @@ class SolverInfo:
     fallback: str | None = None
 
     def to_dict(self):
+        """The JSON ``solver`` object."""
         return {"status": self.status, "success": self.success, "iterations": self.iterations,
                 "seconds": self.seconds, "attempts": self.attempts, "fallback": self.fallback}
 
@@ -99,8 +188,8 @@ class SolverInfo:
 class ShootingProblem:
     """The multiple-shooting NLP for one model, data length, hold and initial condition.
 
-    Built once; :meth:`solve` re-solves it with new data passed as NLP
-    parameters (PV, weights, the input shifted by the integer delay, scales).
+    Built once; :meth:`solvers` gives IPOPT on it, which re-solves it with new data passed
+    as NLP parameters (PV, weights, the input shifted by the integer delay, scales).
 
     Parameters
     ----------
@@ -114,10 +203,12 @@ class ShootingProblem:
         or every state at the first PV.
     substeps : int
         RK4 steps per piece of each interval.
+    max_iter : int
+        Iteration limit of the solvers built with the NLP (others are built on first use).
     """
 
     def __init__(self, model: Model, n: int, *, hold: str = "zoh", ic: str = "steady", substeps: int = 1,
-                 max_iter: int = 300):
+                 max_iter: int = DEFAULT_MAX_ITER):
         if hold not in HOLDS:
             raise OptionError(f"unknown hold {hold!r}; choose one of {', '.join(HOLDS)}")
         if ic not in INITIAL_CONDITIONS:
@@ -125,14 +216,15 @@ class ShootingProblem:
         if n < 3:
             raise OptionError(f"need at least 3 samples to fit, got {n}")
         self.model, self.n, self.hold, self.ic, self.substeps = model, n, hold, ic, substeps
-        self.max_iter = int(max_iter)
         self.nx = len(model.states)
         self.np = len(model.parameters)
+        self._solvers: dict[int, tuple] = {}
+        self._sim_cache: dict[int, ca.Function] = {}
         t_build = _time.perf_counter()
         self._build_interval()
         self._build_nlp()
+        self.solvers(max_iter)
         self.build_seconds = _time.perf_counter() - t_build
-        self._sim_cache: dict[int, ca.Function] = {}
 
     # -- the interval map -------------------------------------------------------------------------
     def _build_interval(self):
@@ -141,21 +233,22 @@ class ShootingProblem:
         x = ca.SX.sym("x", nx)
         p = ca.SX.sym("p", self.np)
         phi = ca.SX.sym("phi")
-        ua, ub, uc = ca.SX.sym("u_before"), ca.SX.sym("u_at"), ca.SX.sym("u_after")
+        u_before, u_at, u_after = ca.SX.sym("u_before"), ca.SX.sym("u_at"), ca.SX.sym("u_after")
         tk, h = ca.SX.sym("t_k"), ca.SX.sym("h")
         pd = {name: p[i] for i, name in enumerate(model.parameter_names)}
         first, second = phi * h, (1 - phi) * h
         if self.hold == "zoh":
             # piece 1: input of sample k-m-1 for phi*h, piece 2: sample k-m for the rest
-            x_mid = rk4_piece(model.rhs, x, ua, ua, pd, tk, first, self.substeps)
-            x_end = rk4_piece(model.rhs, x_mid, ub, ub, pd, tk + first, second, self.substeps)
+            x_mid = rk4_piece(model.rhs, x, u_before, u_before, pd, tk, first, self.substeps)
+            x_end = rk4_piece(model.rhs, x_mid, u_at, u_at, pd, tk + first, second, self.substeps)
         else:
-            # linear interpolation: the delayed input is linear on each piece, breakpoint at sample k-m
-            u_mid_a = ua + (1 - phi) * (ub - ua)
-            u_mid_c = ub + (1 - phi) * (uc - ub)
-            x_mid = rk4_piece(model.rhs, x, u_mid_a, ub, pd, tk, first, self.substeps)
-            x_end = rk4_piece(model.rhs, x_mid, ub, u_mid_c, pd, tk + first, second, self.substeps)
-        self.F = ca.Function("F", [x, p, phi, ua, ub, uc, tk, h], [x_end])
+            # linear interpolation: the delayed input is linear on each piece, breakpoint at sample
+            # k-m; u_start / u_end are the delayed input at t_k and at t_k+1
+            u_start = u_before + (1 - phi) * (u_at - u_before)
+            u_end = u_at + (1 - phi) * (u_after - u_at)
+            x_mid = rk4_piece(model.rhs, x, u_start, u_at, pd, tk, first, self.substeps)
+            x_end = rk4_piece(model.rhs, x_mid, u_at, u_end, pd, tk + first, second, self.substeps)
+        self.F = ca.Function("F", [x, p, phi, u_before, u_at, u_after, tk, h], [x_end])
         u0 = ca.SX.sym("u0")
         self.rhs_fn = ca.Function("rhs", [x, u0, p, tk], [ca.vertcat(*model.rhs(ca.vertsplit(x), u0, pd, tk))])
         self.y_fn = ca.Function("y", [x, p], [model.y(ca.vertsplit(x), pd)])
@@ -171,119 +264,132 @@ class ShootingProblem:
                          ("h", 1), ("p_scale", "npar"), ("x_offset", 1), ("x_scale", 1),
                          ("u_first", 1), ("pv_first", 1), ("ic_scale", 1))
 
-    def _build_nlp(self):
-        from hotrod_nlp.ident.separable import Element, SeparableNLP
+    # Decision variables, in this order: scaled parameters, the dead-time fraction, then the
+    # scaled state of node 0, node 1, ...  Ordering the states by time keeps the constraint
+    # Jacobian block-banded (each continuity block touches nodes k and k+1 only) plus a dense
+    # strip of parameter columns, which MUMPS factorises in O(N).
+    def _node(self, k):
+        """Decision-variable columns of the states of nodes ``k`` (one row per node)."""
+        return self.np + 1 + np.asarray(k)[:, None] * self.nx + np.arange(self.nx)
 
-        n, nx, npar = self.n, self.nx, self.np
-        # Decision variables, in this order: scaled parameters, the dead-time fraction, then the
-        # scaled state of node 0, node 1, ...  Ordering the states by time keeps the constraint
-        # Jacobian block-banded (each continuity block touches nodes k and k+1 only) plus a dense
-        # strip of parameter columns, which MUMPS factorises in O(N).
-        self.n_w = npar + 1 + nx * n
-        ip, i_phi = np.arange(npar), npar
-
-        def node(k):
-            return npar + 1 + np.asarray(k)[:, None] * nx + np.arange(nx)
-
-        layout, pos = {}, 0
+    def _layout_parameters(self):
+        """Positions of each entry of :attr:`_PARAMETER_LAYOUT` in the NLP parameter vector."""
+        sizes = {"sample": self.n, "interval": self.n - 1, "npar": self.np}
+        self._layout, pos = {}, 0
         for name, kind in self._PARAMETER_LAYOUT:
-            size = {"sample": n, "interval": n - 1, "npar": npar}.get(kind, kind)
-            layout[name] = (np.arange(pos, pos + size), kind)
+            size = sizes.get(kind, kind)
+            self._layout[name] = (np.arange(pos, pos + size), kind)
             pos += size
-        n_P = pos
+        self.n_P = pos
 
-        def data(count, *names):
-            """Data index rows: per-sample / per-interval entries by instance, shared ones repeated."""
-            cols = []
-            for name in names:
-                idx, kind = layout[name]
-                cols.append(idx[:count, None] if kind in ("sample", "interval") else np.tile(idx, (count, 1)))
-            return np.hstack(cols)
+    def _data(self, count, *names):
+        """Data index rows: per-sample / per-interval entries by instance, shared ones repeated."""
+        cols = []
+        for name in names:
+            idx, kind = self._layout[name]
+            cols.append(idx[:count, None] if kind in ("sample", "interval") else np.tile(idx, (count, 1)))
+        return np.hstack(cols)
 
-        def sym(k, name="z"):
-            return ca.SX.sym(name, k)
+    def _residual_elements(self):
+        """The squared residual (objective) and the weighted residual (Gauss-Newton) elements.
 
-        # squared-residual element: z = (p~, x~_k); d = (pv_k, weight_k, x_offset, x_scale, p_scale)
-        z, d = sym(npar + nx), sym(4 + npar, "d")
+        z = (p~, x~_k); d = (pv_k, weight_k, x_offset, x_scale, p_scale).
+        """
+        n, npar = self.n, self.np
+        z, d = ca.SX.sym("z", npar + self.nx), ca.SX.sym("d", 4 + npar)
         resid = (self.y_fn(d[2] + d[3] * z[npar:], z[:npar] * d[4:]) - d[0]) / d[3]
-        k_all = np.arange(n)
-        residual_vars = np.hstack([np.tile(ip, (n, 1)), node(k_all)])
-        residual_data = np.hstack([data(n, "pv", "weight"), data(n, "x_offset", "x_scale", "p_scale")])
+        residual_vars = np.hstack([np.tile(np.arange(npar), (n, 1)), self._node(np.arange(n))])
+        residual_data = np.hstack([self._data(n, "pv", "weight"), self._data(n, "x_offset", "x_scale", "p_scale")])
         objective = Element(ca.Function("residual2", [z, d], [d[1] * resid**2]), residual_vars, residual_data)
         # the weighted residual in PV units, for the Gauss-Newton covariance
-        self._residual_element = Element(ca.Function("residual", [z, d], [ca.sqrt(d[1]) * resid * d[3]]),
-                                         residual_vars, residual_data)
+        residual = Element(ca.Function("residual", [z, d], [ca.sqrt(d[1]) * resid * d[3]]),
+                           residual_vars, residual_data)
+        return objective, residual
 
-        # continuity element: z = (p~, phi, x~_k, x~_k+1); d = (u's, t_k, h, x_offset, x_scale, p_scale)
-        z, d = sym(npar + 1 + 2 * nx), sym(7 + npar, "d")
+    def _continuity_element(self):
+        """x_{k+1} = F(x_k, ...) scaled: z = (p~, phi, x~_k, x~_k+1); d = (u's, t_k, h, x_offset, x_scale, p_scale)."""
+        n, nx, npar = self.n, self.nx, self.np
+        z, d = ca.SX.sym("z", npar + 1 + 2 * nx), ca.SX.sym("d", 7 + npar)
         xk = d[5] + d[6] * z[npar + 1: npar + 1 + nx]
         xk1 = d[5] + d[6] * z[npar + 1 + nx:]
         x_end = self.F(xk, z[:npar] * d[7:], z[npar], d[0], d[1], d[2], d[3], d[4])
         k_int = np.arange(n - 1)
-        continuity = Element(
+        return Element(
             ca.Function("continuity", [z, d], [(x_end - xk1) / d[6]]),
-            np.hstack([np.tile(ip, (n - 1, 1)), np.full((n - 1, 1), i_phi), node(k_int), node(k_int + 1)]),
-            np.hstack([data(n - 1, "u_before", "u_at", "u_after", "t_start"),
-                       data(n - 1, "h", "x_offset", "x_scale", "p_scale")]),
+            np.hstack([np.tile(np.arange(npar), (n - 1, 1)), np.full((n - 1, 1), npar), self._node(k_int),
+                       self._node(k_int + 1)]),
+            np.hstack([self._data(n - 1, "u_before", "u_at", "u_after", "t_start"),
+                       self._data(n - 1, "h", "x_offset", "x_scale", "p_scale")]),
         )
-        # constraint order: initial condition, continuity (node by node), model inequalities
-        constraints = []
+
+    def _initial_condition_element(self):
+        """The initial-condition constraint (None for ``ic="free"``)."""
+        nx, npar, ip = self.nx, self.np, np.arange(self.np)
         if self.ic == "steady":
             # steady state at the first delayed input, scaled to state units by a time scale
-            z, d = sym(npar + nx), sym(4 + npar, "d")
+            z, d = ca.SX.sym("z", npar + nx), ca.SX.sym("d", 4 + npar)
             ic = self.rhs_fn(d[2] + d[3] * z[npar:], d[0], z[:npar] * d[4:], 0) * d[1] / d[3]
-            constraints.append(Element(ca.Function("ic", [z, d], [ic]), np.hstack([ip, node([0])[0]])[None, :],
-                                       data(1, "u_first", "ic_scale", "x_offset", "x_scale", "p_scale")))
-        elif self.ic == "rest":
-            z, d = sym(nx), sym(3, "d")
-            constraints.append(Element(ca.Function("ic", [z, d], [(d[1] + d[2] * z - d[0]) / d[2]]), node([0]),
-                                       data(1, "pv_first", "x_offset", "x_scale")))
-        self.n_ic = nx if self.ic in ("steady", "rest") else 0
-        constraints.append(continuity)
-        if self.n_ineq:
-            z, d = sym(npar), sym(npar, "d")
-            constraints.append(Element(ca.Function("inequalities", [z, d], [self.ineq_fn(z * d) / ca.mmax(d)]),
-                                       ip[None, :], data(1, "p_scale")))
-        self.n_eq = self.n_ic + nx * (n - 1)
+            return Element(ca.Function("ic", [z, d], [ic]), np.hstack([ip, self._node([0])[0]])[None, :],
+                           self._data(1, "u_first", "ic_scale", "x_offset", "x_scale", "p_scale"))
+        if self.ic == "rest":
+            z, d = ca.SX.sym("z", nx), ca.SX.sym("d", 3)
+            return Element(ca.Function("ic", [z, d], [(d[1] + d[2] * z - d[0]) / d[2]]), self._node([0]),
+                           self._data(1, "pv_first", "x_offset", "x_scale"))
+        return None
 
-        nlp = SeparableNLP(self.n_w, n_P, [objective], constraints)
-        options = {
-            "ipopt.print_level": 0,
-            "print_time": False,
-            "ipopt.sb": "yes",
-            "ipopt.tol": 1e-9,
-            "ipopt.acceptable_tol": 1e-6,
-            "ipopt.max_iter": self.max_iter,
-            "ipopt.linear_solver": "mumps",
-            # QAMD ordering treats the dense parameter rows of the KKT matrix as quasi-dense:
-            # 1.6x faster than MUMPS's automatic choice at N = 16000
-            "ipopt.mumps_pivot_order": 6,
-            # a badly posed extension must end with a status, never hang the caller
-            "ipopt.max_wall_time": float(60.0 + 0.01 * n),
-        }
-        self.solver = nlp.solver("multiple_shooting", options)
-        # The same NLP for re-solves near a known solution (the next integer delay): start from
-        # its primal-dual point with a small barrier parameter instead of IPOPT's cold start.
-        self.warm_solver = nlp.solver("multiple_shooting_warm", {
-            **options, "ipopt.warm_start_init_point": "yes", "ipopt.mu_init": 1e-5,
-            "ipopt.warm_start_bound_push": 1e-6, "ipopt.warm_start_mult_bound_push": 1e-6})
+    def _inequality_element(self):
+        """The model's inequalities, scaled by the largest parameter scale."""
+        z, d = ca.SX.sym("z", self.np), ca.SX.sym("d", self.np)
+        return Element(ca.Function("inequalities", [z, d], [self.ineq_fn(z * d) / ca.mmax(d)]),
+                       np.arange(self.np)[None, :], self._data(1, "p_scale"))
+
+    def _build_nlp(self):
+        n, nx, npar = self.n, self.nx, self.np
+        self.n_w = npar + 1 + nx * n
+        self._layout_parameters()
+        objective, self._residual_element = self._residual_elements()
+        continuity = self._continuity_element()
+        # constraint order: initial condition, continuity (node by node), model inequalities
+        ic = self._initial_condition_element()
+        constraints = ([] if ic is None else [ic]) + [continuity]
+        self.n_ic = nx if self.ic in ("steady", "rest") else 0
+        if self.n_ineq:
+            constraints.append(self._inequality_element())
+        self.n_eq = self.n_ic + nx * (n - 1)
+        self._nlp = SeparableNLP(self.n_w, self.n_P, [objective], constraints)
         # For the Gauss-Newton covariance: Jacobians of the equality constraints and of the residuals.
-        _, jac_r = nlp.stack_and_jacobian([self._residual_element], n)
-        _, jac_eq = nlp.stack_and_jacobian(constraints[: (1 if self.n_ic else 0) + 1], self.n_eq)
-        self._jac_fn = ca.Function("gauss_newton_jacobians", [nlp.w, nlp.P], [jac_eq, jac_r])
+        _, jac_r = self._nlp.stack_and_jacobian([self._residual_element], n)
+        _, jac_eq = self._nlp.stack_and_jacobian(constraints[: (1 if self.n_ic else 0) + 1], self.n_eq)
+        self._jac_fn = ca.Function("gauss_newton_jacobians", [self._nlp.w, self._nlp.P], [jac_eq, jac_r])
+
+    def solvers(self, max_iter: int = DEFAULT_MAX_ITER) -> tuple:
+        """``(cold, warm)``: IPOPT on this NLP with iteration limit ``max_iter``, built on first use.
+
+        ``warm`` starts from a given primal-dual point with a small barrier parameter, for
+        re-solves near a known solution (the next integer delay).
+        """
+        max_iter = int(max_iter)
+        if max_iter not in self._solvers:
+            options = _ipopt_options(self.n, max_iter)
+            self._solvers[max_iter] = (self._nlp.solver("multiple_shooting", options),
+                                       self._nlp.solver("multiple_shooting_warm", {**options, **_WARM_START_OPTIONS}))
+        return self._solvers[max_iter]
+
+    def gauss_newton_jacobians(self, w, P):
+        """Sparse Jacobians, at decision vector ``w`` and NLP parameters ``P``, of the equality
+        constraints and of the weighted residuals (PV units), with respect to ``w``."""
+        return self._jac_fn(w, P)
 
     # -- data -> NLP parameters ---------------------------------------------------------------------
     def shifted_inputs(self, cv: np.ndarray, m: int):
         """u_{k-m-1}, u_{k-m}, u_{k-m+1} for k = 0..n-2; before the record the input holds its first value."""
-        n = self.n
-        k = np.arange(n - 1)
-        idx = lambda j: cv[np.clip(j, 0, n - 1)]  # noqa: E731 - index with pre-history held at cv[0]
-        return idx(k - m - 1), idx(k - m), idx(k - m + 1)
+        return delayed_inputs(cv, m)
 
     def parameter_vector(self, data: "_Data", m: int, p_scale: np.ndarray) -> np.ndarray:
-        ub, ua, uc = self.shifted_inputs(data.cv, m)
+        """The NLP parameters (:attr:`_PARAMETER_LAYOUT`) for ``data`` at integer delay ``m``."""
+        u_before, u_at, u_after = self.shifted_inputs(data.cv, m)
         return np.concatenate([
-            data.pv, data.weight, ub, ua, uc, data.t_start, [data.h], p_scale,
+            data.pv, data.weight, u_before, u_at, u_after, data.t_start, [data.h], p_scale,
             [data.x_offset, data.x_scale, data.cv[0], data.pv[0], data.ic_scale],
         ])
 
@@ -295,17 +401,19 @@ class ShootingProblem:
         return self._sim_cache[n]
 
     def simulate_states(self, x0, params_vec, phi, cv, m, h, t0=0.0):
+        """States at every sample (columns) from ``x0``, driven by ``cv`` delayed by ``(m + phi) h``."""
         n = len(cv)
         k = np.arange(n - 1)
-        idx = lambda j: cv[np.clip(j, 0, n - 1)]  # noqa: E731
+        u_before, u_at, u_after = delayed_inputs(cv, m)
         t_start = t0 + h * k
         sim = self.simulator(n)
         Xs = sim(x0, ca.repmat(params_vec, 1, n - 1), ca.repmat(phi, 1, n - 1),
-                 idx(k - m - 1)[None, :], idx(k - m)[None, :], idx(k - m + 1)[None, :], t_start[None, :],
+                 u_before[None, :], u_at[None, :], u_after[None, :], t_start[None, :],
                  ca.repmat(h, 1, n - 1))
         return np.hstack([np.reshape(x0, (-1, 1)), np.array(Xs)])
 
     def output(self, X, params_vec):
+        """The model's PV for every column of states ``X``."""
         return np.array(self.y_fn.map(X.shape[1])(X, ca.repmat(params_vec, 1, X.shape[1]))).ravel()
 
     def steady_state(self, u, params_vec, guess):
@@ -314,7 +422,7 @@ class ShootingProblem:
         r = self.rhs_fn(x, u, params_vec, 0.0)
         newton = ca.Function("newton", [x], [r, ca.jacobian(r, x)])
         xk = np.array(guess, dtype=float).reshape(-1)
-        for _ in range(50):
+        for _ in range(STEADY_STATE_ITERATIONS):
             res, jac = newton(xk)
             res, jac = np.array(res).ravel(), np.array(jac)
             try:
@@ -322,29 +430,95 @@ class ShootingProblem:
             except np.linalg.LinAlgError:
                 break
             xk = xk + step
-            if np.max(np.abs(step)) < 1e-12 * (1 + np.max(np.abs(xk))):
+            if np.max(np.abs(step)) < STEADY_STATE_TOLERANCE * (1 + np.max(np.abs(xk))):
                 break
         return xk
 
 
-_PROBLEMS: dict = {}
+# ---------------------------------------------------------------------------------------------------
+# The problem cache
+
+@dataclass(frozen=True)
+class ProblemKey:
+    """What a :class:`ShootingProblem` is built for (the data are NLP parameters, not part of it)."""
+
+    model: Model
+    n: int
+    hold: str = "zoh"
+    ic: str = "steady"
+    substeps: int = 1
 
 
-def get_problem(model: Model, n: int, *, hold="zoh", ic="steady", substeps=1, max_iter=300) -> ShootingProblem:
-    """The cached :class:`ShootingProblem` for this model shape (built on first use)."""
-    key = (model, n, hold, ic, substeps, max_iter)
-    if key not in _PROBLEMS:
-        _PROBLEMS[key] = ShootingProblem(model, n, hold=hold, ic=ic, substeps=substeps, max_iter=max_iter)
-    return _PROBLEMS[key]
+class ProblemCache:
+    """Built NLPs by :class:`ProblemKey`, at most ``max_size``, the least recently used dropped first.
+
+    Parameters
+    ----------
+    max_size : int
+        Most NLPs kept (default :data:`PROBLEM_CACHE_SIZE`).
+
+    Attributes
+    ----------
+    built : int
+        NLPs this cache has built (a dropped and rebuilt one counts twice; :meth:`clear` keeps it).
+    """
+
+    def __init__(self, max_size: int = PROBLEM_CACHE_SIZE):
+        if int(max_size) < 1:
+            raise ValueError(f"a problem cache holds at least one NLP, not {max_size}")
+        self.max_size = int(max_size)
+        self.built = 0
+        self._problems: OrderedDict[ProblemKey, ShootingProblem] = OrderedDict()
+
+    def get(self, key: ProblemKey) -> ShootingProblem:
+        """The NLP for ``key``: the cached one, or a new one built now (and cached)."""
+        problem = self._problems.get(key)
+        if problem is not None:
+            self._problems.move_to_end(key)
+            return problem
+        problem = ShootingProblem(key.model, key.n, hold=key.hold, ic=key.ic, substeps=key.substeps)
+        self.built += 1
+        self._problems[key] = problem
+        while len(self._problems) > self.max_size:
+            self._problems.popitem(last=False)
+        return problem
+
+    def clear(self) -> None:
+        """Drop every cached NLP."""
+        self._problems.clear()
+
+    def __len__(self) -> int:
+        return len(self._problems)
+
+    def __contains__(self, key) -> bool:
+        return key in self._problems
+
+
+#: The process's NLP cache, used by :func:`fit` and :func:`get_problem`.
+problem_cache = ProblemCache()
+
+
+def get_problem(model: Model, n: int, *, hold="zoh", ic="steady", substeps=1,
+                max_iter=DEFAULT_MAX_ITER) -> ShootingProblem:
+    """The cached :class:`ShootingProblem` for this model shape (built on first use), with its
+    solvers for ``max_iter`` ready."""
+    problem = problem_cache.get(ProblemKey(model, n, hold, ic, substeps))
+    problem.solvers(max_iter)
+    return problem
 
 
 def cached_problems() -> int:
     """How many NLPs this process has built (one per model shape; see :func:`get_problem`)."""
-    return len(_PROBLEMS)
+    return problem_cache.built
 
+
+# ---------------------------------------------------------------------------------------------------
+# Data and results
 
 @dataclass(frozen=True)
 class _Data:
+    """A log as the NLP sees it: arrays, weights, sample period and the state scaling."""
+
     time: np.ndarray
     cv: np.ndarray
     pv: np.ndarray
@@ -366,7 +540,8 @@ class FitResult:
     params : dict
         Physical parameters, ``dead_time`` included, in the log's units.
     stderr : dict
-        Gauss-Newton standard errors (``nan`` where not determined, e.g. at a bound).
+        Autocorrelation-robust standard errors (``nan`` where not determined, e.g. at a bound);
+        ``stderr_white`` the plain Gauss-Newton ones.
     correlation : ndarray
         Correlation matrix of the estimated parameters, in ``estimated`` order.
     estimated : tuple of str
@@ -377,8 +552,30 @@ class FitResult:
         Number of samples.
     residuals, fitted : ndarray
         PV minus simulated PV, and the simulated PV, over the whole record.
+    time, cv, pv : ndarray
+        The record.
     solver : SolverInfo
     warnings : tuple of (id, text)
+        In the order of :data:`hotrod_nlp.ident.fit_warnings.REGISTRY`.
+    hold, ic : str
+        The options used.
+    sample_period : float
+    integer_delay : int
+        Integer part of the dead time, samples.
+    delay_search : tuple of (integer delay, cost, fraction)
+        Every integer delay solved.
+    x0 : ndarray
+        Initial state.
+    sigma : float
+        Noise standard deviation estimated from the residuals.
+    weights : ndarray or None
+        Per-sample weights, None when all were 1.
+    states : ndarray
+        State trajectory (states x samples).
+    units : dict
+        The log's units.
+    problem_key : ProblemKey
+        The NLP the fit was solved on, found again in :data:`problem_cache` by :attr:`problem`.
     """
 
     model: Model
@@ -406,11 +603,19 @@ class FitResult:
     stderr_white: dict = field(default_factory=dict)
     states: np.ndarray | None = field(default=None, repr=False)
     units: dict = field(default_factory=dict)
-    _problem: ShootingProblem | None = field(default=None, repr=False)
+    problem_key: ProblemKey | None = field(default=None, repr=False)
 
     @property
     def success(self) -> bool:
+        """Whether IPOPT converged."""
         return self.solver.success
+
+    @property
+    def problem(self) -> ShootingProblem:
+        """The NLP of this fit, from :data:`problem_cache` (rebuilt if the cache dropped it)."""
+        if self.problem_key is None:
+            raise ValueError("this result does not name the NLP it was solved on")
+        return problem_cache.get(self.problem_key)
 
     def simulate(self, cv, x0=None, t0=0.0) -> np.ndarray:
         """Simulated PV for a new CV sequence at the fitted sample period.
@@ -418,7 +623,7 @@ class FitResult:
         The initial state is the steady state at ``cv[0]`` unless ``x0`` is given.
         """
         cv = np.asarray(cv, dtype=float)
-        prob = self._problem
+        prob = self.problem
         pvec = np.array([self.params[k] for k in self.model.parameter_names])
         h = self.sample_period
         m = int(math.floor(self.params[DEAD_TIME] / h + 1e-12))
@@ -429,6 +634,7 @@ class FitResult:
         return prob.output(X, pvec)
 
     def to_dict(self):
+        """The JSON document of ``hotrod fit --json`` (keys: docs/fit.md)."""
         names = list(self.model.parameter_names) + [DEAD_TIME]
         return {
             "model": self.model.name,
@@ -438,8 +644,7 @@ class FitResult:
             "mse": self.mse,
             "n": self.n,
             "solver": self.solver.to_dict(),
-            "warnings": [{"id": i, "severity": "error" if i == "not_converged" else "warning", "text": t}
-                         for i, t in self.warnings],
+            "warnings": [{"id": i, "severity": severity(i), "text": t} for i, t in self.warnings],
             "hold": self.hold,
             "ic": self.ic,
             "sample_period": self.sample_period,
@@ -448,10 +653,12 @@ class FitResult:
         }
 
     def summary(self) -> str:
+        """The text of ``hotrod fit``."""
         lines = [f"{self.model.name} fit ({self.model.description}), {self.n} samples, hold={self.hold}, ic={self.ic}"]
         status = "converged" if self.success else "FAILED"
+        fallback = f", fallback: {self.solver.fallback}" if self.solver.fallback else ""
         lines.append(f"  solver: {self.solver.status} ({status}), {self.solver.iterations} iterations, "
-                     f"{self.solver.seconds:.3f} s" + (f", fallback: {self.solver.fallback}" if self.solver.fallback else ""))
+                     f"{self.solver.seconds:.3f} s" + fallback)
         for name in list(self.model.parameter_names) + [DEAD_TIME]:
             se = self.stderr.get(name, float("nan"))
             se_txt = f"± {se:.4g}" if math.isfinite(se) else "± (not determined)"
@@ -462,7 +669,22 @@ class FitResult:
         return "\n".join(lines)
 
 
+# ---------------------------------------------------------------------------------------------------
+# Start values
+
+# When no ARX model is physical, the crude start's lag sum is this fraction of the record (at
+# least CRUDE_MIN_LAG_SAMPLES samples), split CRUDE_SLOW_SHARE : 1 - CRUDE_SLOW_SHARE between the
+# lags, with a dead time of CRUDE_DEAD_TIME_SAMPLES samples.
+_CRUDE_LAG_FRACTION = 0.05
+_CRUDE_MIN_LAG_SAMPLES = 5
+_CRUDE_SLOW_SHARE = 0.8
+_CRUDE_DEAD_TIME_SAMPLES = 2
+# Points per axis of the coarse (T, d) grid of the ARX start.
+_START_GRID_POINTS = 8
+
+
 def _default_scale(par, start, data: _Data, cv_span):
+    """Scale of a decision variable: the parameter's own, else its start, else one by its unit."""
     if par.scale:
         return float(par.scale)
     if abs(start) > 1e-8:
@@ -472,6 +694,7 @@ def _default_scale(par, start, data: _Data, cv_span):
 
 
 def _prepare(log, weights) -> _Data:
+    """The log's arrays and scaling for the NLP; :class:`OptionError` for unusable weights."""
     time_ = np.asarray(log.time, float)
     cv, pv = np.asarray(log.cv, float), np.asarray(log.pv, float)
     n = len(time_)
@@ -485,16 +708,15 @@ def _prepare(log, weights) -> _Data:
 
 
 def _arx_start(log, model: Model) -> dict:
-    """Start values from the automated ARX fit (the worksheet method, T and d searched)."""
-    from hotrod_nlp.ident import arx
+    """Start values from the automated ARX fit (the worksheet method, T and d searched).
 
-    from hotrod_nlp.errors import HotrodError
-
+    ``log`` has been checked by :func:`fit` (``require_excitation``).
+    """
     # A coarse (T, d) grid is enough for a start (the full search is `hotrod arx --auto`):
     # about 8 x 8 candidates instead of every pair, which matters on long records.
     T_all, d_all, _ = arx.default_search_ranges(log)
-    T_values = sorted({int(round(v)) for v in np.geomspace(T_all[0], T_all[-1], 8)})
-    d_values = sorted({int(round(v)) for v in np.linspace(d_all[0], d_all[-1], 8)})
+    T_values = sorted({int(round(v)) for v in np.geomspace(T_all[0], T_all[-1], _START_GRID_POINTS)})
+    d_values = sorted({int(round(v)) for v in np.linspace(d_all[0], d_all[-1], _START_GRID_POINTS)})
     try:
         start = dict(arx.search_arx(log, T_values, d_values).best.continuous_start())
     except HotrodError:
@@ -511,25 +733,187 @@ def _arx_start(log, model: Model) -> dict:
 def _crude_start(log) -> dict:
     """A start when the ARX search finds nothing physical: lags from the record length, gain and
     ambient by least squares on the CV passed through those lags."""
+    # Imported here, not at the top: scipy.signal costs more start-up than a whole `hotrod fit`
+    # needs otherwise, and this path runs only on logs without a physical ARX model.
     from scipy.signal import lfilter
 
     time_, cv, pv = np.asarray(log.time, float), np.asarray(log.cv, float), np.asarray(log.pv, float)
     h = float(log.sample_period)
-    tau_sum = max(0.05 * (time_[-1] - time_[0]), 5 * h)
-    tau1, tau2 = 0.8 * tau_sum, 0.2 * tau_sum
+    tau_sum = max(_CRUDE_LAG_FRACTION * (time_[-1] - time_[0]), _CRUDE_MIN_LAG_SAMPLES * h)
+    tau1, tau2 = _CRUDE_SLOW_SHARE * tau_sum, (1 - _CRUDE_SLOW_SHARE) * tau_sum
     filtered = cv
     for tau in (tau1, tau2):
         a = math.exp(-h / tau)
         filtered = lfilter([1 - a], [1, -a], filtered, zi=[a * filtered[0]])[0]
     A = np.column_stack([filtered, np.ones_like(filtered)])
     gain, ambient = np.linalg.lstsq(A, pv, rcond=None)[0]
-    return {"gain": float(gain) if gain > 0 else 1.0, "tau1": tau1, "tau2": tau2, "dead_time": 2 * h,
-            "ambient": float(ambient)}
+    return {"gain": float(gain) if gain > 0 else 1.0, "tau1": tau1, "tau2": tau2,
+            "dead_time": _CRUDE_DEAD_TIME_SAMPLES * h, "ambient": float(ambient)}
 
+
+@dataclass(frozen=True, eq=False)
+class _StartPoint:
+    """Start, scales and bounds of the parameters, and the start of the dead time (m, phi)."""
+
+    p_start: np.ndarray      # physical
+    p_scale: np.ndarray
+    lower: np.ndarray        # scaled bounds
+    upper: np.ndarray
+    integer_delay: int
+    fraction: float
+
+    @classmethod
+    def of(cls, model: Model, values: Mapping[str, float], data: _Data, substeps: int) -> "_StartPoint":
+        n, h = len(data.pv), data.h
+        cv_span = float(np.ptp(data.cv)) or 1.0
+        p_start = np.array([values[k] for k in model.parameter_names])
+        p_scale = np.array([_default_scale(par, values[par.name], data, cv_span) for par in model.parameters])
+        # Lags shorter than about half an RK4 step make the fixed-step transcription unstable; such a
+        # lag is indistinguishable from dead time anyway, so the transcription bounds it there.
+        lag_floor = h / (2.0 * substeps)
+        lower = np.array([max(par.lower, lag_floor) if par.name in model.lag_names else par.lower
+                          for par in model.parameters]) / p_scale
+        p_start = np.maximum(p_start, lower * p_scale * (1 + START_ABOVE_BOUND))
+        upper = np.array([par.upper for par in model.parameters]) / p_scale
+        delay = values[DEAD_TIME] / h
+        m = int(min(max(math.floor(delay), 0), n - 3))
+        return cls(p_start, p_scale, lower, upper, m, float(_start_fraction(delay - m)))
+
+    def scaled(self, phi, X, data: _Data) -> np.ndarray:
+        """The decision vector: scaled parameters, the fraction ``phi``, scaled states ``X``."""
+        X_tilde = (X - data.x_offset) / data.x_scale
+        return np.concatenate([self.p_start / self.p_scale, [phi], X_tilde.ravel(order="F")])
+
+
+def _initial_guess(prob, data, start: _StartPoint, phi, m, from_data=False):
+    """Decision vector at the start: states simulated from the start (or, ``from_data`` or when the
+    simulation is not finite, every state at the measured PV)."""
+    x0 = prob.steady_state(data.cv[0], start.p_start, np.full(prob.nx, data.pv[0]))
+    if from_data:
+        X = np.tile(data.pv, (prob.nx, 1))
+    else:
+        X = prob.simulate_states(x0, start.p_start, phi, data.cv, m, data.h)
+        if not np.all(np.isfinite(X)):
+            X = np.tile(data.pv, (prob.nx, 1))
+    return start.scaled(phi, X, data)
+
+
+def _integer_delay_cap(cv, n) -> int:
+    """Largest integer delay searched: half the record after the first CV move (a longer dead time
+    would leave nothing to see the response in; this also bounds the search on hopeless data)."""
+    moved = np.flatnonzero(np.abs(np.diff(cv)) > 0)
+    return int(max(1, min(n - 4, (n - (int(moved[0]) + 1 if moved.size else 0)) // 2)))
+
+
+# ---------------------------------------------------------------------------------------------------
+# Solving: one integer delay, with the restart fallback, and the search over integer delays
+
+@dataclass(frozen=True, eq=False)
+class _Solution:
+    """One IPOPT solve at an integer delay."""
+
+    w: np.ndarray        # decision vector
+    cost: float
+    stats: dict          # IPOPT's statistics
+    duals: tuple         # (lam_x, lam_g), for a warm start from here
+    P: np.ndarray        # NLP parameters
+
+    @property
+    def success(self) -> bool:
+        return self.stats["success"]
+
+
+class _Solver:
+    """IPOPT solves of one fit: data, scales and bounds fixed; integer delay and start point vary."""
+
+    def __init__(self, prob: ShootingProblem, data: _Data, start: _StartPoint, max_iter: int):
+        self.prob, self.data, self.start = prob, data, start
+        self.cold, self.warm = prob.solvers(max_iter)
+        states = prob.nx * prob.n
+        self.bounds = dict(lbx=np.concatenate([start.lower, [0.0], np.full(states, -np.inf)]),
+                           ubx=np.concatenate([start.upper, [1.0], np.full(states, np.inf)]),
+                           lbg=np.concatenate([np.zeros(prob.n_eq), np.zeros(prob.n_ineq)]),
+                           ubg=np.concatenate([np.zeros(prob.n_eq), np.full(prob.n_ineq, np.inf)]))
+
+    def solve(self, m: int, w_init, duals=None) -> _Solution:
+        """Solve at integer delay ``m`` from ``w_init`` (warm from ``duals`` when given; a warm start
+        that fails is retried cold before anyone calls it a failure)."""
+        P = self.prob.parameter_vector(self.data, m, self.start.p_scale)
+        if duals is None:
+            solver = self.cold
+            sol = solver(x0=w_init, p=P, **self.bounds)
+        else:
+            solver = self.warm
+            sol = solver(x0=w_init, lam_x0=duals[0], lam_g0=duals[1], p=P, **self.bounds)
+        stats = solver.stats()
+        if duals is not None and not stats["success"]:
+            return self.solve(m, w_init)
+        lam = (np.array(sol["lam_x"]).ravel(), np.array(sol["lam_g"]).ravel())
+        return _Solution(np.array(sol["x"]).ravel(), float(sol["f"]), stats, lam, P)
+
+    def solve_or_restart(self, m: int, w_init, duals, phi_start) -> tuple:
+        """``(solution, solves)``: a solve at ``m``; when IPOPT fails, once more from the start
+        point with the states initialised on the data (every state at the measured PV, which
+        often rescues a poor start), keeping that one if it converged or costs less."""
+        sol = self.solve(m, w_init, duals)
+        if sol.success:
+            return sol, 1
+        retry = self.solve(m, _initial_guess(self.prob, self.data, self.start, phi_start, m, from_data=True))
+        return (retry if retry.success or retry.cost < sol.cost else sol), 2
+
+
+def _search_integer_delay(solver: _Solver, m: int, w0, phi_start, m_cap: int, rounds: int, progress) -> tuple:
+    """``(solutions by integer delay, solves)``: the bracketing search over the integer delay.
+
+    The solve at m tells where the optimum lies: fraction at its upper bound -> optimum at
+    m+1 or beyond; at its lower bound -> at m or before; inside -> found.  Steps grow until
+    the optimum is bracketed, then bisect.  At most ``rounds`` delays are solved.
+    """
+    i_phi = solver.prob.np
+    tried: dict[int, _Solution] = {}
+    solves = 0
+    lo, hi = 0, m_cap       # the optimum's integer part lies in [lo, hi]
+    current, step, moves = m, 1, 0
+    w_current, duals = w0, None
+    for _ in range(rounds):
+        if progress:
+            progress(f"fitting {solver.prob.model.name}: integer delay {current} samples")
+        sol, count = solver.solve_or_restart(current, w_current, duals, phi_start)
+        solves += count
+        tried[current] = sol
+        phi = sol.w[i_phi]
+        if phi > 1 - PHI_AT_BOUND:
+            lo = max(lo, current + 1)
+            nxt = current + step if hi == m_cap else (lo + hi) // 2
+        elif phi < PHI_AT_BOUND and current > 0:
+            hi = min(hi, current)
+            nxt = current - step if lo == 0 else (lo + hi) // 2
+        else:
+            break
+        # the ARX start is usually within a few samples: the first two moves are single steps,
+        # then the step doubles (a long way off is still reached in O(log) solves)
+        moves += 1
+        if moves >= 2:
+            step *= 2
+        nxt = int(min(max(nxt, lo), hi))
+        if lo > hi or nxt in tried:
+            break
+        # warm start from the nearest solved delay, at the same total dead time where possible
+        # (then the states of that solution are consistent with the new integer part)
+        nearest = min(tried, key=lambda k: abs(k - nxt))
+        w_current = tried[nearest].w.copy()
+        w_current[i_phi] = _start_fraction(w_current[i_phi] + nearest - nxt)
+        duals = tried[nearest].duals if abs(nearest - nxt) == 1 else None
+        current = nxt
+    return tried, solves
+
+
+# ---------------------------------------------------------------------------------------------------
+# The fit
 
 def fit(log, model: Model = SOPDT, *, start: Mapping[str, float] | None = None, hold: str = "zoh",
         ic: str = "steady", weights=None, substeps: int | None = None, max_delay_steps: int = 12,
-        max_iter: int = 300, search_delay: bool = True, warm: "FitResult | None" = None,
+        max_iter: int = DEFAULT_MAX_ITER, search_delay: bool = True, warm: "FitResult | None" = None,
         progress: Callable[[str], None] | None = None) -> FitResult:
     """Fit ``model`` to a log by multiple shooting with a fractional dead time.
 
@@ -565,8 +949,6 @@ def fit(log, model: Model = SOPDT, *, start: Mapping[str, float] | None = None, 
         ``result.success`` is False when IPOPT did not converge even after the
         fallback; the parameters are then the last iterate, flagged as such.
     """
-    from hotrod_nlp.io import require_excitation
-
     require_excitation(log)
     data = _prepare(log, weights)
     n, h = len(data.pv), data.h
@@ -578,124 +960,35 @@ def fit(log, model: Model = SOPDT, *, start: Mapping[str, float] | None = None, 
     lags = [values[k] for k in model.lag_names] or [10 * h]
     if substeps is None:
         substeps = substeps_for(lags, h)
-    data = _Data(**{**data.__dict__, "ic_scale": float(max(lags))})
-    prob = get_problem(model, n, hold=hold, ic=ic, substeps=substeps, max_iter=max_iter)
-    cv_span = float(np.ptp(data.cv)) or 1.0
-    names = model.parameter_names
-    p_start = np.array([values[k] for k in names])
-    p_scale = np.array([_default_scale(par, values[par.name], data, cv_span) for par in model.parameters])
-    # Lags shorter than about half an RK4 step make the fixed-step transcription unstable; such a
-    # lag is indistinguishable from dead time anyway, so the transcription bounds it there.
-    lag_floor = h / (2.0 * substeps)
-    lbp = np.array([max(par.lower, lag_floor) if par.name in model.lag_names else par.lower
-                    for par in model.parameters]) / p_scale
-    p_start = np.maximum(p_start, lbp * p_scale * (1 + 1e-9))
-    ubp = np.array([par.upper for par in model.parameters]) / p_scale
-    delay = values[DEAD_TIME] / h
-    m = int(min(max(math.floor(delay), 0), n - 3))
-    phi0 = float(min(max(delay - m, 0.02), 0.98))
+    data = replace(data, ic_scale=float(max(lags)))
+    key = ProblemKey(model, n, hold, ic, substeps)
+    prob = problem_cache.get(key)
+    start_point = _StartPoint.of(model, values, data, substeps)
 
     t_solve = _time.perf_counter()
+    m, phi_start = start_point.integer_delay, start_point.fraction
     if warm is not None:
-        m, phi0 = warm.integer_delay, float(min(max(warm.params[DEAD_TIME] / h - warm.integer_delay, 0.0), 1.0))
-        X_tilde = (warm.states - data.x_offset) / data.x_scale
-        w0 = np.concatenate([p_start / p_scale, [phi0], X_tilde.ravel(order="F")])
+        m = warm.integer_delay
+        phi_start = float(min(max(warm.params[DEAD_TIME] / h - warm.integer_delay, 0.0), 1.0))
+        w0 = start_point.scaled(phi_start, warm.states, data)
     else:
-        w0 = _initial_guess(prob, data, p_start, p_scale, phi0, m)
-    lbx = np.concatenate([lbp, [0.0], np.full(prob.nx * n, -np.inf)])
-    ubx = np.concatenate([ubp, [1.0], np.full(prob.nx * n, np.inf)])
-    lbg = np.concatenate([np.zeros(prob.n_eq), np.zeros(prob.n_ineq)])
-    ubg = np.concatenate([np.zeros(prob.n_eq), np.full(prob.n_ineq, np.inf)])
-
-    def solve(m, w_init, duals=None):
-        P = prob.parameter_vector(data, m, p_scale)
-        if duals is None:
-            solver = prob.solver
-            sol = solver(x0=w_init, lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg, p=P)
-        else:
-            solver = prob.warm_solver
-            sol = solver(x0=w_init, lam_x0=duals[0], lam_g0=duals[1], lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg, p=P)
-        stats = solver.stats()
-        if duals is not None and not stats["success"]:
-            # a warm start that fails is retried cold before anyone calls it a failure
-            return solve(m, w_init)
-        lam = (np.array(sol["lam_x"]).ravel(), np.array(sol["lam_g"]).ravel())
-        return np.array(sol["x"]).ravel(), float(sol["f"]), dict(stats, duals=lam), P
-
-    tried: dict[int, tuple] = {}
-    attempts = 0
-    fallback = None
-    # the dead time cannot exceed half the record after the first CV move (there would be
-    # nothing left to see the response in); this also bounds the search on hopeless data
-    moved = np.flatnonzero(np.abs(np.diff(data.cv)) > 0)
-    m_cap = int(max(1, min(n - 4, (n - (int(moved[0]) + 1 if moved.size else 0)) // 2)))
-    m = min(m, m_cap)
-    # Bracketing search over the integer delay.  The solve at m tells where the optimum lies:
-    # fraction at its upper bound -> optimum at m+1 or beyond; at its lower bound -> at m or
-    # before; inside -> found.  Steps grow until the optimum is bracketed, then bisect.
-    lo, hi = 0, m_cap       # the optimum's integer part lies in [lo, hi]
-    current, step, moves = m, 1, 0
-    w_current, duals = w0, None
-    for _ in range(max_delay_steps + 1 if search_delay else 1):
-        if progress:
-            progress(f"fitting {model.name}: integer delay {current} samples")
-        w_sol, cost, stats, P = solve(current, w_current, duals)
-        attempts += 1
-        if not stats["success"]:
-            # Fallback: restart from the start point with the states initialised on the data
-            # (every state at the measured PV), which often rescues a poor start.
-            fallback = "restart from data-initialised states"
-            w_retry = _initial_guess(prob, data, p_start, p_scale, phi0, current, from_data=True)
-            w_sol2, cost2, stats2, P2 = solve(current, w_retry)
-            attempts += 1
-            if stats2["success"] or cost2 < cost:
-                w_sol, cost, stats, P = w_sol2, cost2, stats2, P2
-        tried[current] = (w_sol, cost, stats, P)
-        phi = w_sol[prob.np]
-        if phi > 1 - PHI_AT_BOUND:
-            lo = max(lo, current + 1)
-            nxt = current + step if hi == m_cap else (lo + hi) // 2
-        elif phi < PHI_AT_BOUND and current > 0:
-            hi = min(hi, current)
-            nxt = current - step if lo == 0 else (lo + hi) // 2
-        else:
-            break
-        # the ARX start is usually within a few samples: the first two moves are single steps,
-        # then the step doubles (a long way off is still reached in O(log) solves)
-        moves += 1
-        if moves >= 2:
-            step *= 2
-        nxt = int(min(max(nxt, lo), hi))
-        if lo > hi or nxt in tried:
-            break
-        # warm start from the nearest solved delay, at the same total dead time where possible
-        # (then the states of that solution are consistent with the new integer part)
-        nearest = min(tried, key=lambda k: abs(k - nxt))
-        w_current = tried[nearest][0].copy()
-        w_current[prob.np] = min(max(w_current[prob.np] + nearest - nxt, 0.02), 0.98)
-        duals = tried[nearest][2]["duals"] if abs(nearest - nxt) == 1 else None
-        current = nxt
+        w0 = _initial_guess(prob, data, start_point, phi_start, m)
+    solver = _Solver(prob, data, start_point, max_iter)
+    m_cap = _integer_delay_cap(data.cv, n)
+    tried, solves = _search_integer_delay(solver, min(m, m_cap), w0, phi_start, m_cap,
+                                          max_delay_steps + 1 if search_delay else 1, progress)
     # best over everything tried (the cost is continuous across integer steps)
-    best_m = min(tried, key=lambda k: (not tried[k][2]["success"], tried[k][1]))
-    w_sol, cost, stats, P = tried[best_m]
-    seconds = _time.perf_counter() - t_solve
-    iterations = int(sum(t[2]["iter_count"] for t in tried.values()))
-    info = SolverInfo(status=str(stats["return_status"]), success=bool(stats["success"]), iterations=iterations,
-                      seconds=seconds, attempts=attempts, fallback=fallback if attempts > len(tried) else None)
-    return _make_result(prob, data, log, w_sol, best_m, p_scale, lbp, ubp, P, info, tried)
+    best_m = min(tried, key=lambda k: (not tried[k].success, tried[k].cost))
+    best = tried[best_m]
+    info = SolverInfo(status=str(best.stats["return_status"]), success=bool(best.success),
+                      iterations=int(sum(t.stats["iter_count"] for t in tried.values())),
+                      seconds=_time.perf_counter() - t_solve, attempts=solves,
+                      fallback=RESTART_FALLBACK if solves > len(tried) else None)
+    return _make_result(prob, key, data, log, best, best_m, start_point, info, tried)
 
 
-def _initial_guess(prob, data, p_start, p_scale, phi, m, from_data=False):
-    x0 = prob.steady_state(data.cv[0], p_start, np.full(prob.nx, data.pv[0]))
-    if from_data:
-        X = np.tile(data.pv, (prob.nx, 1))
-    else:
-        X = prob.simulate_states(x0, p_start, phi, data.cv, m, data.h)
-        if not np.all(np.isfinite(X)):
-            X = np.tile(data.pv, (prob.nx, 1))
-    X_tilde = (X - data.x_offset) / data.x_scale
-    return np.concatenate([p_start / p_scale, [phi], X_tilde.ravel(order="F")])
-
+# ---------------------------------------------------------------------------------------------------
+# The result: trajectory, covariance, warnings
 
 def _autocorrelation_robust_covariance(J, r, JtJ_inv, dof, n_fit):
     r"""Covariance of the least-squares estimate with autocorrelated residuals (Newey-West).
@@ -707,8 +1000,8 @@ def _autocorrelation_robust_covariance(J, r, JtJ_inv, dof, n_fit):
     Quantised PV (whole degrees) and slow unmodelled effects make the simulation error
     correlated over many samples; ignoring that makes standard errors too small by the square
     root of the correlation length.  The bandwidth L is the lag where the residual
-    autocorrelation first falls below 0.05 (at most n/4).  Newey & West, Econometrica 55
-    (1987) 703-708.
+    autocorrelation first falls below :data:`ACF_CUTOFF` (at most n/4).  Newey & West,
+    Econometrica 55 (1987) 703-708.
     """
     r = np.asarray(r, float)
     n = r.size
@@ -716,7 +1009,7 @@ def _autocorrelation_robust_covariance(J, r, JtJ_inv, dof, n_fit):
     spectrum = np.fft.rfft(centred, 2 * n)
     acf = np.fft.irfft(spectrum * np.conj(spectrum))[:n]
     acf = acf / acf[0] if acf[0] > 0 else acf
-    below = np.flatnonzero(acf < 0.05)
+    below = np.flatnonzero(acf < ACF_CUTOFF)
     bandwidth = int(min(below[0] if below.size else n // 4, n // 4))
     G = J * r[:, None]
     B = G.T @ G
@@ -726,25 +1019,32 @@ def _autocorrelation_robust_covariance(J, r, JtJ_inv, dof, n_fit):
     return JtJ_inv @ B @ JtJ_inv * (n_fit / dof)
 
 
-def _make_result(prob, data, log, w, m, p_scale, lbp, ubp, P, info, tried) -> FitResult:
-    model, n, nx, npar = prob.model, prob.n, prob.nx, prob.np
-    names = model.parameter_names
-    p_tilde, phi = w[:npar], float(w[npar])
-    pvec = p_tilde * p_scale
-    X = data.x_offset + data.x_scale * w[npar + 1:].reshape((nx, n), order="F")
-    fitted = prob.output(X, pvec)
-    params = {k: float(v) for k, v in zip(names, pvec)}
-    params[DEAD_TIME] = (m + phi) * data.h
-    resid = data.pv - fitted
-    mask = data.weight > 0
-    mse = float(np.sum(data.weight[mask] * resid[mask] ** 2) / np.sum(data.weight[mask]))
+def _at_bound(p_tilde, lower, upper) -> list:
+    """Indices of the scaled parameters that ended at a bound."""
+    def near(bound, gap):
+        return math.isfinite(bound) and gap < BOUND_RTOL * max(1, abs(bound))
 
-    # ---- Gauss-Newton covariance via the implicit-function theorem --------------------------
-    warnings = []
-    at_bound = [i for i in range(npar)
-                if (math.isfinite(lbp[i]) and p_tilde[i] - lbp[i] < 1e-6 * max(1, abs(lbp[i])))
-                or (math.isfinite(ubp[i]) and ubp[i] - p_tilde[i] < 1e-6 * max(1, abs(ubp[i])))]
-    phi_at_bound = m == 0 and phi < 1e-6
+    return [i for i in range(p_tilde.size)
+            if near(lower[i], p_tilde[i] - lower[i]) or near(upper[i], upper[i] - p_tilde[i])]
+
+
+@dataclass(frozen=True, eq=False)
+class _Covariance:
+    """Standard errors and correlations of the free parameters, and how their computation went."""
+
+    stderr: dict
+    stderr_white: dict
+    estimated: tuple
+    correlation: np.ndarray
+    sigma: float
+    condition: float | None     # of J'J; None when not reached
+    error: str | None           # exception type when the computation failed
+
+
+def _covariance(prob, data, w, P, p_scale, at_bound, phi_at_bound, resid, mask) -> _Covariance:
+    """Gauss-Newton covariance via the implicit-function theorem (module docstring), robust to
+    autocorrelated residuals; a singular sensitivity system is reported, never raised."""
+    n, nx, npar, names = prob.n, prob.nx, prob.np, prob.model.parameter_names
     free_q = [i for i in range(npar) if i not in at_bound] + ([] if phi_at_bound else [npar])
     x_cols = np.arange(npar + 1, npar + 1 + nx * n)
     if prob.ic == "free":
@@ -758,9 +1058,10 @@ def _make_result(prob, data, log, w, m, p_scale, lbp, ubp, P, info, tried) -> Fi
     n_fit = int(mask.sum())
     dof = max(n_fit - len(free_q), 1)
     sigma = math.sqrt(float(np.sum(data.weight[mask] * resid[mask] ** 2)) / dof)
+    condition = error = None
     try:
         # (CasADi's sparse QR: the banded solve costs O(N), and the CLI does not import scipy.sparse)
-        Jg, Jr = prob._jac_fn(w, P)
+        Jg, Jr = prob.gauss_newton_jacobians(w, P)
         dep_list, free_list = [int(i) for i in dep], [int(i) for i in free_q]
         S = -ca.solve(Jg[:, dep_list], ca.densify(Jg[:, free_list]), "qr")
         J = np.array(ca.densify(Jr[:, free_list]) + ca.mtimes(Jr[:, dep_list], S))
@@ -770,7 +1071,7 @@ def _make_result(prob, data, log, w, m, p_scale, lbp, ubp, P, info, tried) -> Fi
             JtJ = J.T @ J
         if not np.all(np.isfinite(JtJ)):
             raise FloatingPointError("non-finite sensitivities")
-        JtJ_inv = np.linalg.pinv(JtJ, rcond=1e-12, hermitian=True)
+        JtJ_inv = np.linalg.pinv(JtJ, rcond=PINV_RCOND, hermitian=True)
         # plain Gauss-Newton: sigma^2 (J'J)^-1, right for white residuals
         cov_white = JtJ_inv * sigma**2 * np.outer(unit, unit)
         # reported: the same with the residuals' autocorrelation (quantisation, unmodelled slow
@@ -789,53 +1090,41 @@ def _make_result(prob, data, log, w, m, p_scale, lbp, ubp, P, info, tried) -> Fi
         keep = [j for j, lab in enumerate(label) if not lab.startswith("x0_")]
         corr = corr[np.ix_(keep, keep)]
         estimated = tuple(label[j] for j in keep)
-        cond = np.linalg.cond(JtJ)
-        if not np.isfinite(cond) or cond > 1e14:
-            warnings.append(("not_identifiable", "the data do not determine all parameters (Gauss-Newton matrix is singular)"))
+        condition = np.linalg.cond(JtJ)
     except Exception as exc:  # a singular sensitivity system: report, never crash
-        warnings.append(("no_stderr", f"standard errors could not be computed ({type(exc).__name__})"))
+        error = type(exc).__name__
+    return _Covariance(stderr, stderr_white, estimated, corr, sigma, condition, error)
 
-    # ---- plain-words warnings ------------------------------------------------------------------
-    if not info.success:
-        warnings.insert(0, ("not_converged", f"IPOPT did not converge ({info.status}); these numbers are NOT a fit"))
-    for i in at_bound:
-        warnings.append(("param_at_bound", f"{names[i]} = {pvec[i]:.4g} is at its bound; its value is not determined by the data"))
-    if phi_at_bound:
-        warnings.append(("dead_time_at_bound", "dead time is at its lower bound 0"))
-    elif (phi > 1 - PHI_AT_BOUND and m + 1 not in tried) or (phi < PHI_AT_BOUND and m > 0 and m - 1 not in tried):
-        warnings.append(("delay_search_unfinished", f"the dead-time fraction ended at its bound with integer delay "
-                                                    f"{m}: the best dead time may lie outside what was searched"))
-    if "gain" in params and math.isfinite(stderr.get("gain", math.nan)) and abs(params["gain"]) < 3 * stderr["gain"]:
-        warnings.append(("no_response", f"the gain {params['gain']:.3g} is within 3 standard errors of zero: the PV "
-                                        "shows no response to the CV that the data can distinguish from noise"))
-    if "tau1" in params and "tau2" in params:
-        spread = math.hypot(stderr["tau1"], stderr["tau2"])
-        close = abs(params["tau1"] - params["tau2"]) < TAU_EQUAL_RTOL * params["tau1"]
-        if close or (math.isfinite(spread) and abs(params["tau1"] - params["tau2"]) < 3 * spread):
-            warnings.append(("tau_equal", f"tau1 ≈ tau2 ({params['tau1']:.4g} vs {params['tau2']:.4g}): the two lags "
-                                          "are not separately determined, only their sum and product"))
-    lags = sum(params[k] for k in model.lag_names) if model.lag_names else 0.0
-    changes = np.flatnonzero(np.abs(np.diff(data.cv)) > 1e-9)
-    if changes.size and lags > 0:
-        after = data.time[-1] - data.time[changes[-1] + 1] - params[DEAD_TIME]
-        if after < SETTLE_FACTOR * lags:
-            warnings.append(("record_short", f"the record ends {max(after, 0.0):.4g} time units after the response to "
-                                             "the last CV change, less than "
-                                             f"{SETTLE_FACTOR:g} x the sum of the lags ({lags:.4g}): gain and time "
-                                             "constants are extrapolated"))
-    if corr.size:
-        for a in range(len(estimated)):
-            for b in range(a + 1, len(estimated)):
-                if abs(corr[a, b]) > HIGH_CORRELATION:
-                    warnings.append(("high_correlation", f"{estimated[a]} and {estimated[b]} are correlated "
-                                                         f"{corr[a, b]:+.3f}: the data trade one against the other"))
-    x0 = X[:, 0].copy()
-    search = tuple(sorted((k, v[1], float(v[0][npar])) for k, v in tried.items()))
+
+def _make_result(prob, key, data, log, best: _Solution, m, start: _StartPoint, info, tried) -> FitResult:
+    """The :class:`FitResult` of the solution ``best`` at integer delay ``m``."""
+    model, n, nx, npar = prob.model, prob.n, prob.nx, prob.np
+    names = model.parameter_names
+    w = best.w
+    p_tilde, phi = w[:npar], float(w[npar])
+    pvec = p_tilde * start.p_scale
+    X = data.x_offset + data.x_scale * w[npar + 1:].reshape((nx, n), order="F")
+    fitted = prob.output(X, pvec)
+    params = {k: float(v) for k, v in zip(names, pvec)}
+    params[DEAD_TIME] = (m + phi) * data.h
+    resid = data.pv - fitted
+    mask = data.weight > 0
+    mse = float(np.sum(data.weight[mask] * resid[mask] ** 2) / np.sum(data.weight[mask]))
+    at_bound = _at_bound(p_tilde, start.lower, start.upper)
+    phi_at_bound = m == 0 and phi < ZERO_DEAD_TIME_FRACTION
+    cov = _covariance(prob, data, w, best.P, start.p_scale, at_bound, phi_at_bound, resid, mask)
+    warnings = fit_warnings(FitFacts(
+        model=model, params=params, stderr=cov.stderr, correlation=cov.correlation, estimated=cov.estimated,
+        converged=info.success, solver_status=info.status,
+        bound_parameters=tuple((names[i], pvec[i]) for i in at_bound), integer_delay=m, fraction=phi,
+        dead_time_at_zero=phi_at_bound, solved_delays=frozenset(tried), condition=cov.condition,
+        covariance_error=cov.error, time=data.time, cv=data.cv))
+    search = tuple(sorted((k, v.cost, float(v.w[npar])) for k, v in tried.items()))
     return FitResult(
-        model=model, params=params, stderr=stderr, correlation=corr, estimated=estimated, mse=mse, n=n,
-        residuals=resid, fitted=fitted, time=data.time, cv=data.cv, pv=data.pv, solver=info,
-        warnings=tuple(warnings), hold=prob.hold, ic=prob.ic, sample_period=data.h, integer_delay=m,
-        delay_search=search, x0=x0, sigma=sigma, weights=None if np.all(data.weight == 1) else data.weight,
-        stderr_white=stderr_white, states=X,
-        units=dict(getattr(log, "units", {}) or {}), _problem=prob,
+        model=model, params=params, stderr=cov.stderr, correlation=cov.correlation, estimated=cov.estimated,
+        mse=mse, n=n, residuals=resid, fitted=fitted, time=data.time, cv=data.cv, pv=data.pv, solver=info,
+        warnings=warnings, hold=prob.hold, ic=prob.ic, sample_period=data.h, integer_delay=m,
+        delay_search=search, x0=X[:, 0].copy(), sigma=cov.sigma,
+        weights=None if np.all(data.weight == 1) else data.weight, stderr_white=cov.stderr_white, states=X,
+        units=dict(getattr(log, "units", {}) or {}), problem_key=key,
     )
