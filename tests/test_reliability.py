@@ -366,16 +366,11 @@ OUTPUT_CASES = ("replaces", "crash_keeps_old", "interrupt_mid_write", "refuses_r
                 "refuses_protected", "refuses_links", "read_log_registers", "cli_report_over_input")
 
 
-@pytest.fixture
-def clean_inputs(monkeypatch):
-    monkeypatch.setattr(outputs, "_INPUTS", set())
-
-
 def _leftovers(folder: Path):
     return sorted(p.name for p in folder.iterdir() if p.name.endswith(".tmp"))
 
 
-def test_write_atomic_replaces(tmp_path, clean_inputs):
+def test_write_atomic_replaces(tmp_path):
     target = tmp_path / "out" / "result.json"
     outputs.write_atomic(target, "first\n")
     outputs.write_atomic(target, b"second\n")
@@ -387,7 +382,7 @@ def test_write_atomic_replaces(tmp_path, clean_inputs):
     assert (target.stat().st_mode & 0o777) == (0o666 & ~umask)
 
 
-def test_write_atomic_keeps_the_mode_of_the_file_it_replaces(tmp_path, clean_inputs):
+def test_write_atomic_keeps_the_mode_of_the_file_it_replaces(tmp_path):
     target = tmp_path / "summary.csv"
     target.write_text("old\n")
     target.chmod(0o640)
@@ -395,7 +390,7 @@ def test_write_atomic_keeps_the_mode_of_the_file_it_replaces(tmp_path, clean_inp
     assert target.read_text() == "new\n" and (target.stat().st_mode & 0o777) == 0o640
 
 
-def test_write_atomic_crash_keeps_old_file(tmp_path, clean_inputs, monkeypatch):
+def test_write_atomic_crash_keeps_old_file(tmp_path, monkeypatch):
     target = tmp_path / "result.json"
     target.write_text("old\n")
 
@@ -409,7 +404,7 @@ def test_write_atomic_crash_keeps_old_file(tmp_path, clean_inputs, monkeypatch):
     assert _leftovers(tmp_path) == []
 
 
-def test_write_atomic_interrupt_mid_write_keeps_old_file(tmp_path, clean_inputs, monkeypatch):
+def test_write_atomic_interrupt_mid_write_keeps_old_file(tmp_path, monkeypatch):
     # KeyboardInterrupt while the data are written (fsync): old file intact, temporary file removed
     target = tmp_path / "result.json"
     target.write_text("old\n")
@@ -424,44 +419,42 @@ def test_write_atomic_interrupt_mid_write_keeps_old_file(tmp_path, clean_inputs,
     assert _leftovers(tmp_path) == []
 
 
-def test_write_atomic_refuses_registered_input(tmp_path, clean_inputs):
+def test_write_atomic_refuses_registered_input(tmp_path):
     log = tmp_path / "Hotrod.txt"
     log.write_text("time\tCO\tPV\n")
-    outputs.register_input(log)
     with pytest.raises(OptionError, match="it is an input of this run") as info:
-        outputs.write_atomic(tmp_path / "." / "Hotrod.txt", "overwrite")
+        outputs.write_atomic(tmp_path / "." / "Hotrod.txt", "overwrite", protect=[log])
     assert isinstance(info.value, HotrodError) and "\n" not in str(info.value)
     assert log.read_text() == "time\tCO\tPV\n"
     assert _leftovers(tmp_path) == []
 
 
-def test_write_atomic_refuses_protected_and_links(tmp_path, clean_inputs):
+def test_write_atomic_refuses_protected_and_links(tmp_path):
     log = tmp_path / "plant.csv"
     log.write_text("data\n")
     with pytest.raises(OptionError):
         outputs.write_atomic(log, "x", protect=[log])
-    outputs.register_input(log)
     link = tmp_path / "alias.csv"
     os.link(log, link)  # another name of the same file
     with pytest.raises(OptionError):
-        outputs.write_atomic(link, "x")
+        outputs.write_atomic(link, "x", protect=[log])
     symlink = tmp_path / "sym.csv"
     symlink.symlink_to(log)
     with pytest.raises(OptionError):
-        outputs.write_atomic(symlink, "x")
+        outputs.write_atomic(symlink, "x", protect=outputs.ProtectedFiles.of([log]))
     assert log.read_text() == "data\n"
 
 
-def test_reading_a_log_registers_it(tmp_path, clean_inputs):
+def test_reading_a_log_registers_it(tmp_path):
     from hotrod_nlp.io import read_log
 
     path = _write_log(tmp_path / "report.md", *log_clean_step())
-    read_log(path)
+    log = read_log(path)
     with pytest.raises(OptionError):
-        outputs.write_atomic(path, "report text")
+        outputs.write_atomic(path, "report text", protect=[log.source])
 
 
-def test_cli_report_refuses_to_write_over_its_input(tmp_path, capsys, clean_inputs):
+def test_cli_report_refuses_to_write_over_its_input(tmp_path, capsys):
     import importlib.util
 
     if importlib.util.find_spec("hotrod_nlp.commands.report") is None:

@@ -52,11 +52,13 @@ def add_output_arguments(parser):
 
 
 def load_log(args):
+    """The log ``args.log`` read with the options of :func:`add_log_arguments`.
+
+    Its :attr:`~hotrod_nlp.io.Log.source` is ``args.log``: the writers protect it, so no
+    output is written over the input.
+    """
     from hotrod_nlp.io import read_log
 
-    from hotrod_nlp.io import register_input
-
-    register_input(args.log)  # outputs are never written over the input
     return read_log(args.log, time=args.time, cv=args.cv, pv=args.pv, resample=args.resample,
                     time_unit=args.time_unit, decimal=args.decimal, delimiter=args.delimiter,
                     mask_bad_cells=args.mask_bad_cells, mask_sentinels=args.mask_sentinels,

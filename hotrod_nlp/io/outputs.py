@@ -2,7 +2,8 @@
 
 A report or result file is written to a temporary file in the same folder and
 renamed into place, so an interrupted run leaves either the old file or the new
-one, never half a file.  Writing over a file the run read from is refused.
+one, never half a file.  Writing over one of the files the caller names as its
+inputs (``protect``) is refused; there is no global record of what was read.
 """
 
 from __future__ import annotations
@@ -10,30 +11,61 @@ from __future__ import annotations
 import math
 import os
 import tempfile
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
 from hotrod_nlp.errors import OptionError
 
-__all__ = ["write_atomic", "register_input", "same_file", "to_jsonable"]
-
-_INPUTS: set[str] = set()
-
-
-def register_input(path) -> None:
-    """Remember that ``path`` was read in this process, so it is never overwritten."""
-    try:
-        _INPUTS.add(os.path.realpath(path))
-    except (TypeError, ValueError):
-        pass
+__all__ = ["write_atomic", "ProtectedFiles", "same_file", "to_jsonable"]
 
 
 def same_file(a, b) -> bool:
+    """Whether paths ``a`` and ``b`` name the same file (same real path, or a hard link)."""
     try:
         return os.path.realpath(a) == os.path.realpath(b) or os.path.samefile(a, b)
     except OSError:
         return False
+
+
+def _identity(path):
+    """``(device, inode)`` of the file at ``path`` (links followed), or None when there is none."""
+    try:
+        st = os.stat(path)
+    except OSError:
+        return None
+    return st.st_dev, st.st_ino
+
+
+@dataclass(frozen=True)
+class ProtectedFiles:
+    """Files no output may be written over, resolved once for any number of writes.
+
+    A path is protected when its real path is one of :attr:`real_paths` (symbolic
+    links resolved) or it is the same file as one of them (a hard link).  Build it
+    with :meth:`of`; pass it as ``protect`` to :func:`write_atomic` when many files
+    are written against many inputs (a batch), so each write costs one lookup.
+    """
+
+    real_paths: frozenset = frozenset()
+    identities: frozenset = frozenset()  # (device, inode) of the protected files that exist
+
+    @classmethod
+    def of(cls, paths) -> "ProtectedFiles":
+        """The files ``paths`` (an iterable of paths, or a ProtectedFiles); None entries are skipped
+        (a log made from arrays has no file)."""
+        if isinstance(paths, cls):
+            return paths
+        real = {os.path.realpath(str(p)) for p in paths if p is not None}
+        identities = {i for i in map(_identity, real) if i is not None}
+        return cls(frozenset(real), frozenset(identities))
+
+    def __contains__(self, path) -> bool:
+        if os.path.realpath(path) in self.real_paths:
+            return True
+        identity = _identity(path) if self.identities else None
+        return identity is not None and identity in self.identities
 
 
 def write_atomic(path, data, *, protect=()):
@@ -53,8 +85,8 @@ def write_atomic(path, data, *, protect=()):
         Target file; its folder is created if needed.
     data : str or bytes
         Text is written as UTF-8.
-    protect : iterable of paths
-        Further files that must not be overwritten (besides the registered inputs).
+    protect : iterable of paths, or ProtectedFiles
+        The inputs of the run: files that must not be overwritten (None entries are skipped).
 
     Returns
     -------
@@ -64,13 +96,12 @@ def write_atomic(path, data, *, protect=()):
     Raises
     ------
     OptionError
-        When ``path`` is an input of this run (registered or in ``protect``),
-        including another name (hard or symbolic link) of an input.
+        When ``path`` is in ``protect``, including another name (hard or symbolic
+        link) of a protected file.
     """
     path = Path(path)
-    for other in list(_INPUTS) + [str(p) for p in protect]:
-        if same_file(path, other) or os.path.realpath(path) == other:
-            raise OptionError(f"refusing to write {path}: it is an input of this run (choose another output path)")
+    if path in ProtectedFiles.of(protect):
+        raise OptionError(f"refusing to write {path}: it is an input of this run (choose another output path)")
     path.parent.mkdir(parents=True, exist_ok=True)
     mode = "wb" if isinstance(data, (bytes, bytearray)) else "w"
     mode_bits = _mode_for(path)

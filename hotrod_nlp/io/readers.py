@@ -33,7 +33,6 @@ from hotrod_nlp.io.gaps import JITTER_TOLERANCE, SENTINELS, longest
 from hotrod_nlp.io.log import Log
 from hotrod_nlp.io.long import read_long
 from hotrod_nlp.io.options import ReadOptions, check_options
-from hotrod_nlp.io.outputs import register_input
 from hotrod_nlp.io.table import Table, read_table
 from hotrod_nlp.io.wide import is_rsview, read_rsview, read_wide
 
@@ -95,7 +94,6 @@ def _load(path, columns: dict, opts: ReadOptions, reader: Reader | None = None) 
     recognises it); returns the Log segments."""
     check_options(opts, str(path))
     table = read_table(path, opts)
-    register_input(path)
     if reader is None:
         reader = next(r for r in READERS if r.recognises is not None and r.recognises(table))
     return reader.read(table, columns, opts)

@@ -86,18 +86,19 @@ def write_report(analysis, out_dir, *, format: str = "html", title: str | None =
     Report
     """
     out_dir = check_output(out_dir, format)
+    inputs = (analysis.log.source,)  # never written over: the log the report is about
     title = title or f"hotrod report: {Path(str(analysis.log.source)).name}"
     if figures is None:
         figures = make_figures(analysis, progress=progress, validation=validation)
     paths = []
     for fig in figures:
-        paths.append(str(write_atomic(out_dir / fig.filename, fig.png)))
+        paths.append(str(write_atomic(out_dir / fig.filename, fig.png, protect=inputs)))
     tables = make_tables(analysis)
     if format == "html":
         text = render_html(analysis, figures, tables, title)
     else:
         text = render_md(analysis, figures, tables, title)
-    path = write_atomic(out_dir / f"report.{format}", text)
+    path = write_atomic(out_dir / f"report.{format}", text, protect=inputs)
     notes = tuple(m for m in (missing_note(analysis, s) for s in SECTIONS) if m)
     return Report(path=str(path), figures=tuple(paths), format=format, sections=SECTIONS,
                   notes=tuple(dict.fromkeys(notes)))

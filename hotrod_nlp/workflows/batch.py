@@ -663,18 +663,21 @@ def _run_dask(specs, run_id, workers, scheduler, on_result):
 def _refuse_overwriting_inputs(out_dir: Path, specs, manifest):
     """Refuse, before any loop runs, an output path that is one of the inputs (a log or the manifest).
 
-    One set lookup per output: write_atomic's per-write ``protect`` list would cost
-    O(loops^2) file-system calls on a plant-sized batch.
+    The inputs are resolved once (:class:`~hotrod_nlp.io.ProtectedFiles`: real paths and hard
+    links), so each output costs one lookup, not one per loop; they are returned, for every
+    write of the batch to protect.
     """
-    inputs = {os.path.realpath(s.log) for s in specs}
-    if isinstance(manifest, (str, os.PathLike)):
-        inputs.add(os.path.realpath(manifest))
+    from hotrod_nlp.io import ProtectedFiles
+
+    manifests = [manifest] if isinstance(manifest, (str, os.PathLike)) else []
+    inputs = ProtectedFiles.of([s.log for s in specs] + manifests)
     outputs = [out_dir / name for name in ("summary.csv", "summary.html", "batch.json")]
     outputs += [out_dir / "loops" / f"{s.id}.json" for s in specs]
     for path in outputs:
-        if os.path.realpath(path) in inputs:
+        if path in inputs:
             raise OptionError(f"refusing to write {path}: it is an input of this batch (choose another output "
                               "directory with -o)")
+    return inputs
 
 
 def run_batch(manifest, out_dir, *, workers: int = 2, scheduler: str | None = None, diagnose: bool = True,
@@ -700,7 +703,7 @@ def run_batch(manifest, out_dir, *, workers: int = 2, scheduler: str | None = No
     specs = tuple(read_manifest(manifest) if isinstance(manifest, (str, os.PathLike)) else manifest)
     specs = tuple(s if s.diagnose is not None else replace(s, diagnose=bool(diagnose)) for s in specs)
     out_dir = Path(out_dir)
-    _refuse_overwriting_inputs(out_dir, specs, manifest)
+    inputs = _refuse_overwriting_inputs(out_dir, specs, manifest)
     loops_dir = out_dir / "loops"
     loops_dir.mkdir(parents=True, exist_ok=True)
     for stale in loops_dir.glob(".*.json.*.tmp"):  # left by a run killed while writing
@@ -724,7 +727,8 @@ def run_batch(manifest, out_dir, *, workers: int = 2, scheduler: str | None = No
     tally = _Tally(len(todo), len(skipped), say)
 
     def on_result(doc):
-        write_atomic(loops_dir / f"{doc['loop_id']}.json", json.dumps(doc, indent=1, allow_nan=False) + "\n")
+        write_atomic(loops_dir / f"{doc['loop_id']}.json", json.dumps(doc, indent=1, allow_nan=False) + "\n",
+                     protect=inputs)
         docs[doc["loop_id"]] = doc
         tally(doc)
 
@@ -742,7 +746,8 @@ def run_batch(manifest, out_dir, *, workers: int = 2, scheduler: str | None = No
                          skipped=tuple(skipped), failed=tuple(d["loop_id"] for d in results if d["status"] == "failed"),
                          ranking=ranking, workers=0 if scheduler else int(workers), scheduler=scheduler,
                          seconds=seconds)
-    write_atomic(out_dir / "batch.json", json.dumps(result.to_dict(), indent=1, allow_nan=False) + "\n")
+    write_atomic(out_dir / "batch.json", json.dumps(result.to_dict(), indent=1, allow_nan=False) + "\n",
+                 protect=inputs)
     return result
 
 
