@@ -159,16 +159,8 @@ LOSSY = Model(name="lossy", states=("heater", "sensor"),
               rhs=_lossy_rhs)
 
 
-def test_generic_path_on_nonlinear_model_matches_solve_ivp():
-    params = {**HOTROD, "loss": 1e-3}
-    plant_nl = compile_plant(LOSSY, params)
-    assert plant_nl.linear is None
-    x0, u0 = plant_nl.steady_state(114.0)
-    # the steady state really is one: rhs = 0 and PV = 114
-    np.testing.assert_allclose(_lossy_rhs(list(x0), u0, params, 0.0), 0.0, atol=1e-10)
-    assert x0[1] == pytest.approx(114.0, abs=1e-10)
-    r = setpoint_step(plant_nl, _worksheet_pid(), 250.0, start_pv=114.0, duration=400.0)
-
+def _replay_with_solve_ivp(rhs, params, x0, u0, r):
+    """PV at the update instants of ``r``'s CV, delayed by THETA, replayed through ``rhs`` by solve_ivp."""
     def u_delayed(t):
         k = math.floor((t - THETA) / 1.0 + 1e-9)
         return u0 if k < 0 else r.cv[min(k, r.cv.size - 1)]
@@ -180,9 +172,44 @@ def test_generic_path_on_nonlinear_model_matches_solve_ivp():
     pv = {0.0: x[1]}
     for a, b in zip(breaks[:-1], breaks[1:]):
         u = u_delayed(0.5 * (a + b))
-        sol = solve_ivp(lambda t, x: _lossy_rhs(x, u, params, t), (a, b), x, rtol=1e-11, atol=1e-11)
+        sol = solve_ivp(lambda t, x: rhs(x, u, params, t), (a, b), x, rtol=1e-11, atol=1e-11)
         x = sol.y[:, -1]
         pv[round(b, 9)] = x[1]
-    expected = np.array([pv[round(t, 9)] for t in r.time])
+    return np.array([pv[round(t, 9)] for t in r.time])
+
+
+def test_generic_path_on_nonlinear_model_matches_solve_ivp():
+    params = {**HOTROD, "loss": 1e-3}
+    plant_nl = compile_plant(LOSSY, params)
+    assert plant_nl.linear is None
+    x0, u0 = plant_nl.steady_state(114.0)
+    # the steady state really is one: rhs = 0 and PV = 114
+    np.testing.assert_allclose(_lossy_rhs(list(x0), u0, params, 0.0), 0.0, atol=1e-10)
+    assert x0[1] == pytest.approx(114.0, abs=1e-10)
+    r = setpoint_step(plant_nl, _worksheet_pid(), 250.0, start_pv=114.0, duration=400.0)
+    expected = _replay_with_solve_ivp(_lossy_rhs, params, x0, u0, r)
     # RK4 (10 sub-steps per second) vs adaptive RK45 at 1e-11: agree to 1e-6 °F
+    np.testing.assert_allclose(r.pv, expected, atol=1e-6)
+
+
+def _drift_rhs(x, u, p, t):
+    # SOPDT whose ambient drifts linearly in time: the right-hand side depends on t
+    ambient = p["ambient"] + p["rate"] * t
+    return [(p["gain"] * u + ambient - x[0]) / p["tau1"], (x[0] - x[1]) / p["tau2"]]
+
+
+DRIFT = Model(name="drift", states=("heater", "sensor"),
+              parameters=tuple(Parameter(n, "1") for n in ("gain", "tau1", "tau2", "ambient", "rate")),
+              rhs=_drift_rhs)
+
+
+def test_generic_path_on_time_dependent_model_matches_solve_ivp():
+    # the RK4 stages see the time of each stage (t_k + i dt + c dt): a drift of 0.02 °F/s over 400 s
+    # moves the PV by several °F, and the replay with the true time agrees to 1e-6 °F
+    params = {**HOTROD, "rate": 0.02}
+    plant_t = compile_plant(DRIFT, params)
+    assert plant_t.linear is None
+    x0, u0 = plant_t.steady_state(114.0)
+    r = setpoint_step(plant_t, _worksheet_pid(), 250.0, start_pv=114.0, duration=400.0)
+    expected = _replay_with_solve_ivp(_drift_rhs, params, x0, u0, r)
     np.testing.assert_allclose(r.pv, expected, atol=1e-6)

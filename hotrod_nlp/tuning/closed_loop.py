@@ -47,8 +47,9 @@ input inside the interval.  Two integrators:
   affine in states and input and does not depend on time (the SOPDT family),
   the matrix exponential of the augmented matrix (Van Loan 1978) gives the
   exact transition over both pieces;
-* **generic** (``method="rk4"``): the model's ``rhs`` compiled once to a
-  :class:`casadi.Function`, fixed-step RK4 sub-steps on both pieces.  Used for
+* **generic** (``method="rk4"``): fixed-step RK4 sub-steps on both pieces with
+  :func:`hotrod_nlp.ident.integrate.rk4_piece`, the integrator of the fit and the
+  diagnosis, compiled once per update period to a :class:`casadi.Function`.  Used for
   any model (nonlinear extensions from ``diagnose``); agrees with the exact
   path on linear models (tested).
 
@@ -70,9 +71,12 @@ import math
 from dataclasses import dataclass, field
 from typing import Mapping
 
+import casadi as ca
 import numpy as np
+from scipy.linalg import expm
 
 from hotrod_nlp.errors import OptionError
+from hotrod_nlp.ident.integrate import rk4_piece
 
 __all__ = [
     "PID",
@@ -85,13 +89,27 @@ __all__ = [
     "sensitivity_peak",
     "default_duration",
     "DEFAULT_LOAD_STEP_PCT",
+    "DEFAULT_CV_LIMITS",
+    "DEFAULT_SUBSTEPS",
 ]
 
 #: Size of the default load step, in CV percent at the plant input: a loss of
 #: 10 % of full heater power (documented in docs/tune.md).
 DEFAULT_LOAD_STEP_PCT = -10.0
+#: CV clamp unless one is given, %.
+DEFAULT_CV_LIMITS = (0.0, 100.0)
+#: RK4 sub-steps per update period of the generic integrator.
+DEFAULT_SUBSTEPS = 10
 
 _ANTI_WINDUP = ("conditional", "back_calculation", "none")
+#: Relative tolerance of the update instants (a step at t counts from the update at t).
+_TIME_TOL = 1e-9
+#: The CV counts as clamped when the unclamped output is beyond a limit by more than this x span.
+_CLAMP_TOL = 1e-9
+#: Settling band: this fraction of the setpoint step (or of the largest deviation without one) ...
+_SETTLING_BAND_FRACTION = 0.02
+#: ... and at least this, PV units.
+_MIN_SETTLING_BAND = 1e-12
 
 
 @dataclass(frozen=True)
@@ -125,7 +143,7 @@ class PID:
     ti: float
     td: float = 0.0
     update: float = 1.0
-    cv_limits: tuple[float, float] = (0.0, 100.0)
+    cv_limits: tuple[float, float] = DEFAULT_CV_LIMITS
     derivative_filter: float = 0.0
     anti_windup: str = "conditional"
     tracking_time: float | None = None
@@ -151,8 +169,6 @@ class PID:
 
 
 def _is_linear(expr, z) -> bool:
-    import casadi as ca
-
     jac = ca.jacobian(expr, z)
     return not ca.depends_on(jac, z)
 
@@ -242,8 +258,6 @@ class Plant:
         return m, step
 
     def _exact_stepper(self, update, frac):
-        from scipy.linalg import expm
-
         A, B, e, _, _ = self.linear
         n = self.n_states
 
@@ -274,22 +288,19 @@ class Plant:
         return step
 
     def _rk4_stepper(self, update, frac, substeps):
-        import casadi as ca
-
         n = self.n_states
         x = ca.SX.sym("x", n)
         u_old, u_new, t0 = ca.SX.sym("u_old"), ca.SX.sym("u_new"), ca.SX.sym("t")
-        f = self.rhs
+        p = {name: float(self.params[name]) for name in self.model.parameter_names}
 
         def integrate(x, u, t, h, k):
+            # The one integrator (ident.integrate.rk4_piece), called once per sub-step: its time
+            # arithmetic over k sub-steps (t + (j/k) h) differs in the last bit from this loop's
+            # (t + i dt), which a time-dependent model (ambient drift) would see.  Called per
+            # sub-step it builds the very expression graph of the RK4 loop this replaced.
             dt = h / k
             for i in range(k):
-                ti = t + i * dt
-                k1 = f(x, u, ti)
-                k2 = f(x + dt / 2 * k1, u, ti + dt / 2)
-                k3 = f(x + dt / 2 * k2, u, ti + dt / 2)
-                k4 = f(x + dt * k3, u, ti + dt)
-                x = x + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+                x = rk4_piece(self.model.rhs, x, u, u, p, t + i * dt, dt, 1)
             return x
 
         xe = x
@@ -307,8 +318,6 @@ class Plant:
 
 def compile_plant(model, params: Mapping[str, float]) -> Plant:
     """Compile ``model.rhs`` with numeric ``params`` (incl. ``dead_time``) to CasADi Functions once."""
-    import casadi as ca
-
     missing = [name for name in model.parameter_names if name not in params]
     if missing:
         raise OptionError(f"model {model.name}: parameters missing: {', '.join(missing)}")
@@ -398,7 +407,7 @@ def default_duration(plant: Plant, pv: float) -> float:
 
 def simulate(plant: Plant, pid: PID, *, start_pv: float, setpoint: float, duration: float,
              setpoint_time: float = 0.0, load: float = 0.0, load_time: float = 0.0,
-             method: str | None = None, substeps: int = 10, settling_band: float | None = None,
+             method: str | None = None, substeps: int = DEFAULT_SUBSTEPS, settling_band: float | None = None,
              scenario: str = "custom") -> ClosedLoopResult:
     """Simulate the loop from steady state at ``start_pv``.
 
@@ -418,6 +427,26 @@ def simulate(plant: Plant, pid: PID, *, start_pv: float, setpoint: float, durati
     n_steps = int(round(duration / T))
     if n_steps < 2:
         raise OptionError(f"duration {duration:g} is shorter than two update periods")
+    time = np.arange(n_steps + 1) * T
+    sp = np.where(time >= setpoint_time - _TIME_TOL * T, setpoint, start_pv)
+    loads = np.where(time >= load_time - _TIME_TOL * T, load, 0.0)
+    pv, pvm, cv, v_out = _run_loop(plant, pid, method, substeps, start_pv, time, sp, loads)
+    metrics = _loop_metrics(time, pv, sp, v_out, pid, start_pv=start_pv, setpoint=setpoint,
+                            setpoint_time=setpoint_time, load=load, load_time=load_time,
+                            settling_band=settling_band)
+    for a in (time, pv, pvm, sp, cv, v_out, loads):
+        a.setflags(write=False)
+    return ClosedLoopResult(
+        time=time, pv=pv, pv_measured=pvm, sp=sp, cv=cv, cv_unclamped=v_out, load=loads, pid=pid,
+        scenario=scenario, method=method, max_cv=float(cv.max()), min_cv=float(cv.min()),
+        max_cv_unclamped=float(v_out.max()), min_cv_unclamped=float(v_out.min()), **metrics)
+
+
+def _run_loop(plant: Plant, pid: PID, method: str, substeps: int, start_pv: float, time: np.ndarray,
+              sp: np.ndarray, loads: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The PID and the plant, update by update (module docstring): ``(pv, pv_measured, cv, cv_unclamped)``."""
+    T = pid.update
+    n_steps = time.size - 1
     m, step = plant._stepper(T, method, substeps)
     x, u0 = plant.steady_state(start_pv)
     lo, hi = pid.cv_limits
@@ -435,11 +464,8 @@ def simulate(plant: Plant, pid: PID, *, start_pv: float, setpoint: float, durati
     conditional = pid.anti_windup == "conditional"
     quantum = pid.pv_quantum
 
-    time = np.arange(n_steps + 1) * T
     pv = np.empty(n_steps + 1)
     pvm = np.empty(n_steps + 1)
-    sp = np.where(time >= setpoint_time - 1e-9 * T, setpoint, start_pv)
-    loads = np.where(time >= load_time - 1e-9 * T, load, 0.0)
     cv = np.empty(n_steps + 1)
     v_out = np.empty(n_steps + 1)
     history = [u0] * (m + 1)   # cv_{k-m-1} ... cv_{k-1}, before the start: steady CV
@@ -482,7 +508,15 @@ def simulate(plant: Plant, pid: PID, *, start_pv: float, setpoint: float, durati
         u_old, u_new = history[-m - 2], history[-m - 1]
         x = step(x, u_old + loads[k], u_new + loads[k], time[k])
         del history[0]
+    return pv, pvm, cv, v_out
 
+
+def _loop_metrics(time, pv, sp, v_out, pid: PID, *, start_pv: float, setpoint: float, setpoint_time: float,
+                  load: float, load_time: float, settling_band: float | None) -> dict:
+    """IAE, ITAE, overshoot, saturated time, largest deviation and settling of one run (module docstring)."""
+    T = pid.update
+    lo, hi = pid.cv_limits
+    n_steps = time.size - 1
     err = sp - pv
     iae = float(T * np.sum(np.abs(err)))
     itae = float(T * np.sum(time * np.abs(err)))
@@ -491,13 +525,14 @@ def simulate(plant: Plant, pid: PID, *, start_pv: float, setpoint: float, durati
         overshoot = max(0.0, float(np.max((pv - setpoint) * np.sign(step_size)))) / abs(step_size) * 100.0
     else:
         overshoot = math.nan
-    tol = 1e-9 * max(1.0, hi - lo)
+    tol = _CLAMP_TOL * max(1.0, hi - lo)
     saturated = float(T * np.count_nonzero((v_out > hi + tol) | (v_out < lo - tol)))
     start = min(setpoint_time if step_size != 0 else math.inf, load_time if load != 0 else math.inf)
-    after = time >= start - 1e-9 * T if math.isfinite(start) else np.ones_like(time, dtype=bool)
+    after = time >= start - _TIME_TOL * T if math.isfinite(start) else np.ones_like(time, dtype=bool)
     max_dev = float(np.max(np.abs(err[after]))) if after.any() else 0.0
     if settling_band is None:
-        settling_band = 0.02 * abs(step_size) if step_size != 0 else max(0.02 * max_dev, 1e-12)
+        settling_band = (_SETTLING_BAND_FRACTION * abs(step_size) if step_size != 0
+                         else max(_SETTLING_BAND_FRACTION * max_dev, _MIN_SETTLING_BAND))
     outside = np.nonzero(np.abs(err) > settling_band)[0]
     if outside.size == 0:
         settling = 0.0
@@ -505,14 +540,8 @@ def simulate(plant: Plant, pid: PID, *, start_pv: float, setpoint: float, durati
         settling = math.nan
     else:
         settling = float(time[outside[-1] + 1] - (start if math.isfinite(start) else 0.0))
-    for a in (time, pv, pvm, sp, cv, v_out, loads):
-        a.setflags(write=False)
-    return ClosedLoopResult(
-        time=time, pv=pv, pv_measured=pvm, sp=sp, cv=cv, cv_unclamped=v_out, load=loads, pid=pid,
-        scenario=scenario, method=method, iae=iae, itae=itae, overshoot_pct=overshoot,
-        max_cv=float(cv.max()), min_cv=float(cv.min()), saturated_s=saturated, settling_time=settling,
-        settling_band=float(settling_band), max_deviation=max_dev,
-        max_cv_unclamped=float(v_out.max()), min_cv_unclamped=float(v_out.min()))
+    return {"iae": iae, "itae": itae, "overshoot_pct": overshoot, "saturated_s": saturated,
+            "settling_time": settling, "settling_band": float(settling_band), "max_deviation": max_dev}
 
 
 def setpoint_step(plant: Plant, pid: PID, setpoint: float, *, start_pv: float, duration: float | None = None,
