@@ -13,7 +13,7 @@ from scipy.integrate import solve_ivp
 
 from hotrod_nlp.tuning.closed_loop import PID, compile_plant, load_step, sensitivity_peak, setpoint_step, simulate
 from hotrod_nlp.ident.models import SOPDT, Model, Parameter
-from hotrod_nlp.tuning.tune import pole_placement_pid
+from hotrod_nlp.tuning.rules import pole_placement_pid
 
 # Close to the Hot Rod's fitted SOPDT (seconds, °F, %); the brief's example plant.
 HOTROD = {"gain": 3.78, "tau1": 169.5, "tau2": 45.0, "dead_time": 20.3, "ambient": 76.2}

@@ -11,8 +11,8 @@ import pytest
 
 from hotrod_nlp.tuning.closed_loop import PID, compile_plant, sensitivity_peak, simulate
 from hotrod_nlp.ident.models import SOPDT
-from hotrod_nlp.tuning.tune import (imc_sopdt_pid, pole_placement_lambda_max, pole_placement_pid, simc_sopdt_pid,
-                             tune_lambda)
+from hotrod_nlp.tuning.rules import imc_sopdt_pid, pole_placement_lambda_max, pole_placement_pid, simc_sopdt_pid
+from hotrod_nlp.tuning.tune import tune_lambda
 
 # Close to the Hot Rod's fitted SOPDT (brief's example; seconds, °F, %).
 HOTROD = {"gain": 3.78, "tau1": 169.5, "tau2": 45.0, "dead_time": 20.3, "ambient": 76.2}
@@ -171,3 +171,35 @@ def test_cli_rejects_bad_limits(hotrod_path, capsys):
     assert main(["tune", str(hotrod_path), "--cv-limits", "50", "10"]) == 2
     err = capsys.readouterr().err
     assert "LO < HI" in err and len(err.strip().splitlines()) == 1
+
+
+def test_constraint_registry_is_the_docs_table():
+    # every registered constraint is one row of docs/tune.md's table, its text the declaration's, in order
+    from pathlib import Path
+
+    from hotrod_nlp.tuning.constraints import CONSTRAINT_NAMES, CONSTRAINTS
+
+    doc = (Path(__file__).resolve().parents[1] / "docs" / "tune.md").read_text(encoding="utf-8")
+    rows = [doc.index(f"| `{c.name}` | {c.text} |") for c in CONSTRAINTS]
+    assert rows == sorted(rows)
+    assert CONSTRAINT_NAMES == ("saturation", "overshoot", "ms", "validity")
+
+
+def test_scenario_evaluation_margins_by_hand(plant):
+    # one PID on the scenario: each margin is the constraint's formula on the run it reports
+    from hotrod_nlp.tuning.constraints import FEASIBLE_TOL, TuningLimits
+    from hotrod_nlp.tuning.scenario import TuningScenario
+
+    limits = TuningLimits(cv_limits=(0.0, 100.0), max_overshoot_pct=5.0, max_saturated_s=30.0, ms_max=1.7)
+    scenario = TuningScenario.build(SOPDT, plant, setpoint=TARGET, start_pv=START, limits=limits, update=1.0,
+                                    objective="itae", time_unit_s=1.0)
+    assert (scenario.gain, scenario.tau1, scenario.tau2) == (3.78, 169.5, 45.0)
+    pp = pole_placement_pid(3.78, 169.5 / 60, 45 / 60, 1.0)
+    c = scenario.evaluate("worksheet", pp.k, pp.ti * 60, pp.td * 60, lambda_min=1.0, valid=pp.valid)
+    r = c.closed_loop
+    assert c.margins == pytest.approx({"saturation": (r.saturated_s - 30.0) / 30.0,
+                                       "overshoot": (r.overshoot_pct - 5.0) / 5.0,
+                                       "ms": (c.ms - 1.7) / 1.7, "validity": 0.0}, rel=1e-15)
+    assert c.violates == tuple(k for k, v in c.margins.items() if v > FEASIBLE_TOL)
+    assert c.objective == r.itae and c.pid.kc == pp.k and c.pid.ti_min == pytest.approx(pp.ti, rel=1e-15)
+    assert set(c.to_dict()) == {"name", "lambda_min", "pid", "closed_loop", "violates"}

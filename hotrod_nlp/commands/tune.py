@@ -13,8 +13,10 @@ from hotrod_nlp.errors import FitError, OptionError
 from hotrod_nlp.ident import shooting
 from hotrod_nlp.ident.models import MODELS, get_model
 from hotrod_nlp.io.units import SECONDS_PER_UNIT, is_time_unit, seconds_per
-from hotrod_nlp.tuning.plc import plc_lines, plc_settings
-from hotrod_nlp.tuning.tune import default_targets, tune_lambda
+from hotrod_nlp.tuning.closed_loop import DEFAULT_CV_LIMITS
+from hotrod_nlp.tuning.plc import WORKSHEET_PV_SPAN, plc_lines, plc_settings
+from hotrod_nlp.tuning.scenario import DEFAULT_OBJECTIVE, OBJECTIVES, default_targets
+from hotrod_nlp.tuning.tune import DEFAULT_MAX_OVERSHOOT_PCT, DEFAULT_MAX_SATURATED_S, DEFAULT_MS_MAX, tune_lambda
 
 __all__ = ["add_arguments", "run"]
 
@@ -27,18 +29,22 @@ def add_arguments(parser):
                              "rounded; 250 for the Hot Rod)")
     parser.add_argument("--start-pv", type=float, default=None, metavar="PV",
                         help="start of the setpoint step (default: the log's initial steady PV)")
-    parser.add_argument("--cv-limits", type=float, nargs=2, default=(0.0, 100.0), metavar=("LO", "HI"),
-                        help="CV clamp in %% (default 0 100)")
+    parser.add_argument("--cv-limits", type=float, nargs=2, default=DEFAULT_CV_LIMITS, metavar=("LO", "HI"),
+                        help="CV clamp in %% (default {:g} {:g})".format(*DEFAULT_CV_LIMITS))
     parser.add_argument("--update", type=float, default=1.0, metavar="S", help="PID update period in seconds (default 1)")
-    parser.add_argument("--objective", choices=("iae", "itae"), default="iae", help="criterion to minimise (default iae)")
-    parser.add_argument("--max-overshoot", type=float, default=5.0, metavar="PCT", help="overshoot limit, %% of the step (default 5)")
-    parser.add_argument("--max-saturated", type=float, default=0.0, metavar="S",
-                        help="seconds the CV may sit at a limit (default 0)")
-    parser.add_argument("--ms-max", type=float, default=1.7, metavar="MS", help="maximum sensitivity limit (default 1.7)")
+    parser.add_argument("--objective", choices=tuple(OBJECTIVES), default=DEFAULT_OBJECTIVE,
+                        help=f"criterion to minimise (default {DEFAULT_OBJECTIVE})")
+    parser.add_argument("--max-overshoot", type=float, default=DEFAULT_MAX_OVERSHOOT_PCT, metavar="PCT",
+                        help=f"overshoot limit, %% of the step (default {DEFAULT_MAX_OVERSHOOT_PCT:g})")
+    parser.add_argument("--max-saturated", type=float, default=DEFAULT_MAX_SATURATED_S, metavar="S",
+                        help=f"seconds the CV may sit at a limit (default {DEFAULT_MAX_SATURATED_S:g})")
+    parser.add_argument("--ms-max", type=float, default=DEFAULT_MS_MAX, metavar="MS",
+                        help=f"maximum sensitivity limit (default {DEFAULT_MS_MAX:g})")
     parser.add_argument("--pv-quantum", type=float, default=None, metavar="Q",
                         help="round the PV the PID reads to this step (e.g. 1 for whole degrees; default none)")
-    parser.add_argument("--pv-span", type=float, default=500.0, metavar="SPAN",
-                        help="PV span of the PLC input scaling, PV units per full scale (default 500, the worksheet's)")
+    parser.add_argument("--pv-span", type=float, default=WORKSHEET_PV_SPAN, metavar="SPAN",
+                        help="PV span of the PLC input scaling, PV units per full scale "
+                             f"(default {WORKSHEET_PV_SPAN:g}, the worksheet's)")
     add_output_arguments(parser)
 
 

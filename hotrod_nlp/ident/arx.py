@@ -761,7 +761,7 @@ def seed_worksheet(log, T: int = 19, d: int = 12, lam: float = 1.0, update: floa
     in ``ise_1s_by_delay`` is scored over those same samples so the numbers compare.
     """
     from hotrod_nlp.tuning.plc import rs500_gain
-    from hotrod_nlp.tuning.tune import pole_placement_pid
+    from hotrod_nlp.tuning.rules import pole_placement_pid
 
     arx = fit_arx(log, T, d, fallback=False)
     if not arx.physical:

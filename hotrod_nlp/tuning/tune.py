@@ -1,152 +1,79 @@
-r"""PID tuning on an identified model.
+r"""PID tuning by optimisation over the worksheet's pole-placement λ on an identified model.
 
-Pole placement (the seed worksheet): for the SOPDT model without dead time
-:math:`G/((\tau_0 s+1)(\tau_1 s+1))` and an ideal PID
-:math:`K(1 + 1/(\tau_i s) + \tau_d s)`, placing the three closed-loop poles at
-:math:`-1/\lambda` gives
+For each :math:`\lambda` the worksheet's formulas
+(:func:`~hotrod_nlp.tuning.rules.pole_placement_pid`, on the model's gain and
+:math:`\tau_1,\tau_2` in minutes) give :math:`K_c, T_i, T_d`; the loop is simulated for the
+setpoint step of the :class:`~hotrod_nlp.tuning.scenario.TuningScenario` and the objective
+(IAE or ITAE) is minimised over :math:`\lambda \in [\text{ratio}\,\lambda_{max}, \lambda_{max}]`
+subject to the constraints of :mod:`hotrod_nlp.tuning.constraints` (saturation, overshoot,
+:math:`M_s`, validity of the formulas).
 
-.. math::
+Method (:func:`choose_lambda`): a log-spaced grid of ``grid_points`` lambdas brackets the
+best feasible point; when its smaller neighbour is infeasible the feasibility boundary is
+located by bisection (relative tolerance ``rtol``), and the interior is refined by a
+bounded Brent search on the objective (infeasible points penalised).
+``active_constraint`` is the constraint violated just below the returned lambda ("none"
+for an interior optimum, "validity" at :math:`\lambda_{max}`).
 
-    K = \frac{3\tau_0\tau_1 - \lambda^2}{\lambda^2 G},\quad
-    \tau_i = \frac{3\lambda\tau_0\tau_1 - \lambda^3}{\tau_0\tau_1},\quad
-    \tau_d = \lambda\,\frac{-3\tau_0\tau_1 + \lambda\tau_0 + \lambda\tau_1}{-3\tau_0\tau_1 + \lambda^2}.
-
-Valid while :math:`K > 0` (:math:`\lambda^2 < 3\tau_0\tau_1`) and
-:math:`\tau_d \ge 0` (:math:`\lambda \le 3\tau_0\tau_1/(\tau_0+\tau_1)`).
-Source: P. Nachtwey, "Calculate System ID for Ron Beaufort's 'Hot Rod'",
-2004-10-02 (the seed worksheet).
+The baselines (:func:`baseline_candidates`: the worksheet's λ = 1 min, the IMC rule of the
+SOPDT script, SIMC) are evaluated the same way, and :func:`tune_lambda` assembles the
+:class:`TuneResult`.
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+import time
+from dataclasses import dataclass
 from typing import Mapping
 
 import numpy as np
+from scipy.optimize import minimize_scalar
 
-from hotrod_nlp.errors import OptionError
+from hotrod_nlp.tuning.closed_loop import DEFAULT_CV_LIMITS
+from hotrod_nlp.tuning.constraints import TuningLimits, worst_violation
+from hotrod_nlp.tuning.rules import imc_sopdt_pid, pole_placement_lambda_max, pole_placement_pid, simc_sopdt_pid
+from hotrod_nlp.tuning.scenario import DEFAULT_OBJECTIVE, TABLE_HEADER, PIDSettings, TuningCandidate, TuningScenario
 
-__all__ = [
-    "default_targets","PolePlacement", "pole_placement_pid", "pole_placement_lambda_max",
-           "PIDSettings", "Candidate", "TuneResult", "tune_lambda", "imc_sopdt_pid", "simc_sopdt_pid",
-           "sopdt_view", "CONSTRAINTS"]
+__all__ = ["TuneResult", "LambdaChoice", "tune_lambda", "choose_lambda", "baseline_candidates",
+           "pole_placement_candidate", "WORKSHEET_LAMBDA_MIN", "DEFAULT_MAX_OVERSHOOT_PCT",
+           "DEFAULT_MAX_SATURATED_S", "DEFAULT_MS_MAX", "DEFAULT_GRID_POINTS", "DEFAULT_LAMBDA_LOWER_RATIO",
+           "DEFAULT_RTOL"]
 
-
-@dataclass(frozen=True)
-class PolePlacement:
-    """PID gains from pole placement; times in the unit of ``tau`` and ``lam``."""
-
-    k: float
-    ti: float
-    td: float
-    lam: float
-    lambda_max: float  # largest lambda with td >= 0
-    valid: bool        # k > 0 and td >= 0
-
-    def summary(self) -> str:
-        flag = "" if self.valid else "  (OUTSIDE the formulas' validity)"
-        return f"lambda={self.lam:g}: K={self.k:.6g}, Ti={self.ti:.6g}, Td={self.td:.6g}{flag}"
-
-
-def pole_placement_lambda_max(tau0: float, tau1: float) -> float:
-    """Largest lambda with a non-negative derivative time, 3 tau0 tau1 / (tau0 + tau1)."""
-    return 3.0 * tau0 * tau1 / (tau0 + tau1)
-
-
-def pole_placement_pid(gain: float, tau0: float, tau1: float, lam: float) -> PolePlacement:
-    """The worksheet's pole-placement PID (all times in one unit, e.g. minutes)."""
-    p = 3.0 * tau0 * tau1
-    k = (p - lam**2) / (lam**2 * gain)
-    ti = (p * lam - lam**3) / (tau0 * tau1)
-    td = lam * (-p + lam * tau0 + lam * tau1) / (-p + lam**2)
-    lam_max = pole_placement_lambda_max(tau0, tau1)
-    valid = bool(k > 0 and td >= 0 and math.isfinite(k))
-    return PolePlacement(k=k, ti=ti, td=td, lam=lam, lambda_max=lam_max, valid=valid)
-
-
-# ---------------------------------------------------------------------------------------------
-# Tuning by optimisation over lambda on the identified model (issue 5)
-# ---------------------------------------------------------------------------------------------
-
-#: Constraint names, in the order they are reported.
-CONSTRAINTS = ("saturation", "overshoot", "ms", "validity")
-
-_FEASIBLE_TOL = 1e-9
-
-
-@dataclass(frozen=True)
-class PIDSettings:
-    """Dependent (ideal/ISA) PID settings: ``kc`` in CV % per PV unit, times in minutes."""
-
-    kc: float
-    ti_min: float
-    td_min: float
-
-    def to_dict(self) -> dict:
-        return {"kc": self.kc, "ti_min": self.ti_min, "td_min": self.td_min}
-
-
-@dataclass(frozen=True, eq=False)
-class Candidate:
-    """One PID evaluated on the model: the closed-loop setpoint step, Ms and the constraint margins.
-
-    ``margins[name] <= 0`` means the constraint holds (normalised: fraction of
-    the limit); ``violates`` lists the names with a positive margin.
-    """
-
-    name: str
-    lambda_min: float | None
-    pid: PIDSettings
-    closed_loop: object  # hotrod_nlp.tuning.closed_loop.ClosedLoopResult
-    ms: float
-    margins: Mapping[str, float]
-    violates: tuple[str, ...]
-    objective: float
-    extra: Mapping[str, float] = field(default_factory=dict)
-
-    @property
-    def feasible(self) -> bool:
-        return not self.violates
-
-    def loop_dict(self) -> dict:
-        r = self.closed_loop
-        return {"iae": r.iae, "overshoot_pct": r.overshoot_pct, "max_cv": r.max_cv, "min_cv": r.min_cv,
-                "saturated_s": r.saturated_s, "ms": self.ms, "itae": r.itae, "settling_s": r.settling_time}
-
-    def to_dict(self) -> dict:
-        out = {"name": self.name, "lambda_min": self.lambda_min, "pid": self.pid.to_dict(),
-               "closed_loop": self.loop_dict(), "violates": list(self.violates)}
-        out.update(self.extra)
-        return out
-
-    def summary(self) -> str:
-        lam = "      -" if self.lambda_min is None else f"{self.lambda_min:7.4f}"
-        r = self.closed_loop
-        bad = ", ".join(self.violates) or "-"
-        return (f"{self.name:<22} {lam} {self.pid.kc:8.4f} {self.pid.ti_min:8.4f} {self.pid.td_min:8.4f} "
-                f"{r.iae:10.1f} {r.overshoot_pct:7.2f} {r.max_cv:7.2f} {r.min_cv:7.2f} {r.saturated_s:6.0f} "
-                f"{self.ms:6.3f}  {bad}")
-
-
-_TABLE_HEADER = (f"{'tuning':<22} {'lambda':>7} {'Kc':>8} {'Ti min':>8} {'Td min':>8} {'IAE':>10} "
-                 f"{'OS %':>7} {'CVmax':>7} {'CVmin':>7} {'sat':>6} {'Ms':>6}  violates")
+#: The seed worksheet's choice of lambda, minutes (a baseline).
+WORKSHEET_LAMBDA_MIN = 1.0
+#: Default overshoot limit, % of the setpoint step.
+DEFAULT_MAX_OVERSHOOT_PCT = 5.0
+#: Default time the CV may sit at a limit, s (0: the unclamped output stays within the limits).
+DEFAULT_MAX_SATURATED_S = 0.0
+#: Default maximum-sensitivity limit (Åström & Hägglund recommend 1.2-2).
+DEFAULT_MS_MAX = 1.7
+#: Lambdas of the log-spaced grid, and its lower end as a fraction of lambda_max.
+DEFAULT_GRID_POINTS = 41
+DEFAULT_LAMBDA_LOWER_RATIO = 0.02
+#: Relative tolerance of the bisection and of the Brent search on log lambda.
+DEFAULT_RTOL = 1e-5
+#: Penalty of an infeasible lambda in the Brent search: objective x (base + worst margin) + offset.
+_PENALTY_BASE = 2.0
+_PENALTY_OFFSET = 1e12
+#: A lambda within this many ``rtol`` of lambda_max is limited by the formulas' validity.
+_VALIDITY_RTOLS = 10
 
 
 @dataclass(frozen=True, eq=False)
 class TuneResult:
     """Result of :func:`tune_lambda`.
 
-    ``best`` is the optimised tuning (a :class:`Candidate`), ``baselines`` the
-    reference rules evaluated the same way.  ``feasible`` is False when no
+    ``best`` is the optimised tuning (a :class:`~hotrod_nlp.tuning.scenario.TuningCandidate`),
+    ``baselines`` the reference rules evaluated the same way.  ``feasible`` is False when no
     lambda satisfies every constraint (then ``best`` is the least-violating
     lambda and ``active_constraint`` names its worst violation).
     """
 
-    best: Candidate
+    best: TuningCandidate
     active_constraint: str
     feasible: bool
-    baselines: tuple[Candidate, ...]
+    baselines: tuple[TuningCandidate, ...]
     lambda_max_min: float
     objective: str
     limits: Mapping[str, object]
@@ -207,7 +134,7 @@ class TuneResult:
             f"{self.limits['cv_limits'][1]:g} %",
             f"  lambda = {self.best.lambda_min:.4f} min (valid up to {self.lambda_max_min:.4f}); "
             f"active constraint: {self.active_constraint}{status}",
-            "  " + _TABLE_HEADER,
+            "  " + TABLE_HEADER,
             "  " + self.best.summary(),
         ]
         lines += ["  " + b.summary() for b in self.baselines]
@@ -219,83 +146,142 @@ class TuneResult:
         return "\n".join(lines)
 
 
-def sopdt_view(plant, at_pv: float) -> tuple[float, float, float]:
-    """``(gain, tau1, tau2)`` used by the tuning rules, in the model's units.
+def pole_placement_candidate(scenario: TuningScenario, name: str, lam: float,
+                             lambda_max: float | None = None) -> TuningCandidate:
+    """The worksheet's pole-placement PID at ``lam`` (minutes) evaluated on ``scenario``.
 
-    The model's own ``gain``, ``tau1``, ``tau2`` parameters when it has them
-    (SOPDT and its extensions); otherwise the linearisation at ``at_pv``:
-    static gain :math:`-c^T A^{-1} b` and the two slowest time constants
-    :math:`-1/\\mathrm{Re}\\,\\lambda_i(A)`.
+    The formulas take the magnitude of the gain (the sign goes back on Kc), a negative
+    derivative time is cut to 0 and flagged by the ``validity`` constraint, except at
+    ``lambda_max`` itself (Td = 0 there up to rounding).
     """
-    p = plant.params
-    if all(name in plant.model.parameter_names for name in ("gain", "tau1", "tau2")):
-        return float(p["gain"]), float(p["tau1"]), float(p["tau2"])
-    x, u = plant.steady_state(at_pv)
-    A, B, C = plant.linearize(x, u)
-    gain = float(-C @ np.linalg.solve(A, B))
-    taus = sorted((-1.0 / ev.real for ev in np.linalg.eigvals(A) if ev.real < 0), reverse=True)
-    if len(taus) < 2:
-        raise OptionError(f"model {plant.model.name}: the pole-placement rules need at least two lags")
-    return gain, float(taus[0]), float(taus[1])
+    to_min = scenario.to_min
+    pp = pole_placement_pid(abs(scenario.gain), scenario.tau1_min, scenario.tau2_min, lam)
+    return scenario.evaluate(name, scenario.sign * pp.k, pp.ti / to_min, max(pp.td, 0.0) / to_min,
+                             lambda_min=lam, valid=pp.valid or lam == lambda_max)
 
 
-def imc_sopdt_pid(gain: float, tau1: float, tau2: float, dead_time: float) -> tuple[float, float, float, float]:
-    r"""IMC-style rule of the common SOPDT tuning script (ideal form; any one time unit).
+@dataclass(frozen=True, eq=False)
+class LambdaChoice:
+    """Result of :func:`choose_lambda`: the chosen candidate, what limits it, and the search's cost."""
 
-    .. math::
+    best: TuningCandidate
+    active_constraint: str
+    feasible: bool
+    lambda_max: float
+    evaluations: int
 
-        t_c = \max(0.1\max(\tau_1,\tau_2),\ 0.8\theta),\quad
-        K_c = \frac{\tau_1+\tau_2}{G(t_c+\theta)},\quad T_i = \tau_1+\tau_2,\quad
-        T_d = \frac{\tau_1\tau_2}{\tau_1+\tau_2}.
+    def summary(self) -> str:
+        flag = "" if self.feasible else " (infeasible: least violation)"
+        return (f"lambda = {self.best.lambda_min:.4f} min of at most {self.lambda_max:.4f}, active constraint "
+                f"{self.active_constraint}{flag}; {self.evaluations} evaluations")
 
-    Returns ``(kc, ti, td, tc)``.
+    def to_dict(self) -> dict:
+        return {"lambda_min": self.best.lambda_min, "active_constraint": self.active_constraint,
+                "feasible": self.feasible, "lambda_max_min": self.lambda_max, "evaluations": self.evaluations}
+
+
+def _worst(c: TuningCandidate) -> float:
+    return max(c.margins.values())
+
+
+def choose_lambda(scenario: TuningScenario, *, grid_points: int = DEFAULT_GRID_POINTS,
+                  lambda_lower_ratio: float = DEFAULT_LAMBDA_LOWER_RATIO, rtol: float = DEFAULT_RTOL) -> LambdaChoice:
+    """The λ search of the module docstring: grid, bisection on the feasibility boundary, Brent.
+
+    Every λ is simulated once (cached); ``evaluations`` counts them.
     """
-    tc = max(0.1 * max(tau1, tau2), 0.8 * dead_time)
-    kc = (tau1 + tau2) / (gain * (tc + dead_time))
-    return kc, tau1 + tau2, tau1 * tau2 / (tau1 + tau2), tc
+    lam_max = pole_placement_lambda_max(scenario.tau1_min, scenario.tau2_min)
+    cache: dict[float, TuningCandidate] = {}
+
+    def at(lam):
+        lam = float(lam)
+        if lam not in cache:
+            cache[lam] = pole_placement_candidate(scenario, "optimised lambda", lam, lambda_max=lam_max)
+        return cache[lam]
+
+    grid = np.geomspace(lambda_lower_ratio * lam_max, lam_max, grid_points)
+    grid[-1] = lam_max
+    cands = [at(l) for l in grid]
+    feasible = [i for i, c in enumerate(cands) if c.feasible]
+    if not feasible:
+        best = min(cands, key=_worst)
+        return LambdaChoice(best=best, active_constraint=max(best.margins, key=best.margins.get), feasible=False,
+                            lambda_max=lam_max, evaluations=len(cache))
+    i = min(feasible, key=lambda j: cands[j].objective)
+    left = grid[i - 1] if i > 0 else None
+    right = grid[i + 1] if i + 1 < grid.size else grid[i]
+    boundary = infeasible_side = None
+    if left is not None and not cands[i - 1].feasible:
+        boundary, infeasible_side = _feasibility_boundary(at, left, grid[i], rtol)
+        low_end = boundary
+    else:
+        low_end = left if left is not None else grid[i]
+    best = cands[i]
+    if boundary is not None and at(boundary).objective < best.objective:
+        best = at(boundary)
+    best = _refine(at, best, low_end, right, rtol)
+    lam = best.lambda_min
+    if boundary is not None and lam == boundary:
+        active = worst_violation(at(infeasible_side).margins)
+    elif lam >= lam_max * (1.0 - _VALIDITY_RTOLS * rtol):
+        active = "validity"
+    else:
+        active = "none"
+    return LambdaChoice(best=best, active_constraint=active, feasible=True, lambda_max=lam_max,
+                        evaluations=len(cache))
 
 
-def simc_sopdt_pid(gain: float, tau1: float, tau2: float, dead_time: float,
-                   tc: float | None = None) -> tuple[float, float, float, float]:
-    r"""SIMC rule for SOPDT (Skogestad, J. Process Control 13 (2003) 291-309, table 1), as ideal PID.
+def _feasibility_boundary(at, a: float, b: float, rtol: float) -> tuple[float, float]:
+    """Bisection in log lambda between infeasible ``a`` and feasible ``b``: ``(feasible, infeasible)`` ends."""
+    while (b - a) / b > rtol:
+        mid = math.sqrt(a * b)
+        if at(mid).feasible:
+            b = mid
+        else:
+            a = mid
+    return b, a
 
-    Series (interacting) form with :math:`\tau_1 \ge \tau_2` and the "tight"
-    choice :math:`t_c = \theta` (when :math:`\theta = 0`,
-    :math:`t_c = 0.1\tau_1`):
 
-    .. math::
+def _refine(at, best: TuningCandidate, low_end: float, right: float, rtol: float) -> TuningCandidate:
+    """Bounded Brent search on log lambda in ``[low_end, right]``; the better feasible of it and ``best``."""
 
-        K_c' = \frac{\tau_1}{G(t_c+\theta)},\quad T_i' = \min(\tau_1, 4(t_c+\theta)),\quad T_d' = \tau_2,
+    def penalised(log_lam):
+        c = at(math.exp(log_lam))
+        return c.objective if c.feasible else c.objective * (_PENALTY_BASE + _worst(c)) + _PENALTY_OFFSET
 
-    converted to ideal form by :func:`hotrod_nlp.tuning.plc.series_to_ideal`.
-    Returns ``(kc, ti, td, tc)``.
-    """
-    from hotrod_nlp.tuning.plc import series_to_ideal
+    if right > low_end:
+        res = minimize_scalar(penalised, bounds=(math.log(low_end), math.log(right)), method="bounded",
+                              options={"xatol": rtol})
+        c = at(math.exp(res.x))
+        if c.feasible and c.objective < best.objective:
+            best = c
+    return best
 
-    t1, t2 = max(tau1, tau2), min(tau1, tau2)
-    if tc is None:
-        tc = dead_time if dead_time > 0 else 0.1 * t1
-    kc_s = t1 / (gain * (tc + dead_time))
-    ti_s = min(t1, 4.0 * (tc + dead_time))
-    kc, ti, td = series_to_ideal(kc_s, ti_s, t2)
-    return kc, ti, td, tc
+
+def baseline_candidates(scenario: TuningScenario) -> tuple[TuningCandidate, ...]:
+    """The reference rules on the scenario: the worksheet's λ = 1 min, IMC (SOPDT script), SIMC (tc = θ)."""
+    to_min, sign, gain = scenario.to_min, scenario.sign, abs(scenario.gain)
+    theta = scenario.plant.dead_time
+    refs = [pole_placement_candidate(scenario, "worksheet lambda=1 min", WORKSHEET_LAMBDA_MIN)]
+    kc, ti, td, tc = imc_sopdt_pid(gain, scenario.tau1, scenario.tau2, theta)
+    refs.append(scenario.evaluate("IMC (SOPDT script)", sign * kc, ti, td, extra={"tc_min": tc * to_min}))
+    kc, ti, td, tc = simc_sopdt_pid(gain, scenario.tau1, scenario.tau2, theta)
+    refs.append(scenario.evaluate("SIMC (tc = theta)", sign * kc, ti, td, extra={"tc_min": tc * to_min}))
+    return tuple(refs)
 
 
 def tune_lambda(model, params: Mapping[str, float], *, setpoint: float, start_pv: float | None = None,
-                cv_limits: tuple[float, float] = (0.0, 100.0), update: float = 1.0, objective: str = "iae",
-                max_overshoot_pct: float = 5.0, max_saturated_s: float = 0.0, ms_max: float = 1.7,
+                cv_limits: tuple[float, float] = DEFAULT_CV_LIMITS, update: float = 1.0,
+                objective: str = DEFAULT_OBJECTIVE,
+                max_overshoot_pct: float = DEFAULT_MAX_OVERSHOOT_PCT,
+                max_saturated_s: float = DEFAULT_MAX_SATURATED_S, ms_max: float = DEFAULT_MS_MAX,
                 time_unit_s: float = 1.0, duration: float | None = None, pv_quantum: float | None = None,
-                derivative_filter: float = 0.0, anti_windup: str = "conditional", grid_points: int = 41,
-                lambda_lower_ratio: float = 0.02, rtol: float = 1e-5, method: str | None = None,
-                baselines: bool = True) -> TuneResult:
+                derivative_filter: float = 0.0, anti_windup: str = "conditional",
+                grid_points: int = DEFAULT_GRID_POINTS, lambda_lower_ratio: float = DEFAULT_LAMBDA_LOWER_RATIO,
+                rtol: float = DEFAULT_RTOL, method: str | None = None, baselines: bool = True) -> TuneResult:
     r"""Choose the worksheet's pole-placement lambda by optimisation on the identified model.
 
-    For each :math:`\lambda` the worksheet's formulas
-    (:func:`pole_placement_pid`, on the model's gain, :math:`\tau_1,\tau_2` in
-    minutes) give :math:`K_c, T_i, T_d`; the loop is simulated for the setpoint
-    step ``start_pv -> setpoint`` (:mod:`hotrod_nlp.tuning.closed_loop`) and the
-    objective (IAE, or ITAE) minimised over
-    :math:`\lambda \in [\text{ratio}\,\lambda_{max}, \lambda_{max}]` subject to
+    The constraints (:data:`hotrod_nlp.tuning.constraints.CONSTRAINTS`):
 
     * **saturation**: time with the CV clamped :math:`\le` ``max_saturated_s``
       (with the default 0, the continuous margin
@@ -304,169 +290,34 @@ def tune_lambda(model, params: Mapping[str, float], *, setpoint: float, start_pv
     * **ms**: :math:`M_s \le` ``ms_max`` with the true dead time,
     * **validity**: :math:`K_c > 0,\ T_d \ge 0`, i.e. :math:`\lambda \le \lambda_{max}`.
 
-    Method: a log-spaced grid of ``grid_points`` lambdas brackets the best
-    feasible point; when its smaller neighbour is infeasible the feasibility
-    boundary is located by bisection (relative tolerance ``rtol``), and the
-    interior is refined by a bounded Brent search on the objective
-    (infeasible points penalised).  ``active_constraint`` is the constraint
-    violated just below the returned lambda ("none" for an interior optimum,
-    "validity" at :math:`\lambda_{max}`).
+    The search is :func:`choose_lambda` (module docstring), the baselines
+    :func:`baseline_candidates` (skipped with ``baselines=False``); the optimised PID is also
+    run through the default load step.  ``params`` may be a compiled
+    :class:`~hotrod_nlp.tuning.closed_loop.Plant`.
 
     Parameters are in the model's time unit except ``update`` and
     ``max_saturated_s``, which are in seconds, like ``time_unit_s`` (seconds
     per model time unit).  Returns a :class:`TuneResult`.
     """
-    import time as _time
+    clock = time.perf_counter()
+    limits = TuningLimits(cv_limits=cv_limits, max_overshoot_pct=max_overshoot_pct, max_saturated_s=max_saturated_s,
+                          ms_max=ms_max)
+    scenario = TuningScenario.build(model, params, setpoint=setpoint, start_pv=start_pv, limits=limits,
+                                    update=update, objective=objective, time_unit_s=time_unit_s, duration=duration,
+                                    pv_quantum=pv_quantum, derivative_filter=derivative_filter,
+                                    anti_windup=anti_windup, method=method)
+    choice = choose_lambda(scenario, grid_points=grid_points, lambda_lower_ratio=lambda_lower_ratio, rtol=rtol)
+    refs = baseline_candidates(scenario) if baselines else ()
+    load = scenario.load_step(choice.best.closed_loop.pid)
+    return _result(scenario, choice, refs, load, seconds=time.perf_counter() - clock)
 
-    from scipy.optimize import minimize_scalar
 
-    from hotrod_nlp.tuning import closed_loop as cl
-
-    clock = _time.perf_counter()
-    if objective not in ("iae", "itae"):
-        raise OptionError(f"objective must be 'iae' or 'itae', not {objective!r}")
-    lo, hi = (float(v) for v in cv_limits)
-    if not lo < hi:
-        raise OptionError(f"CV limits must satisfy low < high, got {lo:g} {hi:g}")
-    if not (update > 0 and time_unit_s > 0):
-        raise OptionError("update period and time unit must be > 0")
-    plant = params if isinstance(params, cl.Plant) else cl.compile_plant(model, params)
-    upd = update / time_unit_s                       # update period in model time units
-    sat_limit = max_saturated_s / time_unit_s
-    if start_pv is None:
-        raise OptionError("start_pv is required (the initial steady state of the setpoint step)")
-    if setpoint == start_pv:
-        raise OptionError("setpoint equals the start PV: there is no setpoint step to tune on")
-    if duration is None:
-        duration = cl.default_duration(plant, setpoint)
-    gain, tau1, tau2 = sopdt_view(plant, setpoint)
-    if gain == 0 or not (tau1 > 0 and tau2 > 0):
-        raise OptionError(f"model {plant.model.name}: need a nonzero gain and two positive lags "
-                          f"(gain {gain:g}, tau1 {tau1:g}, tau2 {tau2:g})")
-    to_min = time_unit_s / 60.0
-    tau1_min, tau2_min = tau1 * to_min, tau2 * to_min
-    lam_max = pole_placement_lambda_max(tau1_min, tau2_min)
-    sign = 1.0 if gain > 0 else -1.0
-    evaluations = [0]
-
-    def evaluate(name, kc, ti_model, td_model, lambda_min=None, valid=True, extra=None):
-        pid = cl.PID(kc=kc, ti=ti_model, td=td_model, update=upd, cv_limits=(lo, hi),
-                     derivative_filter=derivative_filter, anti_windup=anti_windup, pv_quantum=pv_quantum)
-        run = cl.simulate(plant, pid, start_pv=start_pv, setpoint=setpoint, duration=duration,
-                          method=method, scenario="setpoint step")
-        evaluations[0] += 1
-        ms, _ = cl.sensitivity_peak(plant, pid, setpoint)
-        if sat_limit <= 0:
-            sat = max(run.max_cv_unclamped - hi, lo - run.min_cv_unclamped) / (hi - lo)
-        else:
-            sat = (run.saturated_s - sat_limit) / max(sat_limit, upd)
-        over = run.overshoot_pct if math.isfinite(run.overshoot_pct) else math.inf
-        margins = {
-            "saturation": sat,
-            "overshoot": (over - max_overshoot_pct) / max(max_overshoot_pct, 1.0),
-            "ms": (ms - ms_max) / ms_max,
-            "validity": 0.0 if valid else 1.0,
-        }
-        violates = tuple(c for c in CONSTRAINTS if margins[c] > _FEASIBLE_TOL)
-        value = run.iae if objective == "iae" else run.itae
-        settings = PIDSettings(kc=kc, ti_min=ti_model * to_min, td_min=td_model * to_min)
-        return Candidate(name=name, lambda_min=lambda_min, pid=settings, closed_loop=run, ms=ms,
-                         margins=margins, violates=violates, objective=value, extra=extra or {})
-
-    cache: dict[float, Candidate] = {}
-
-    def at(lam):
-        lam = float(lam)
-        if lam not in cache:
-            pp = pole_placement_pid(abs(gain), tau1_min, tau2_min, lam)
-            cache[lam] = evaluate("optimised lambda", sign * pp.k, pp.ti / to_min, max(pp.td, 0.0) / to_min,
-                                  lambda_min=lam, valid=pp.valid or lam == lam_max)
-        return cache[lam]
-
-    def worst(c):
-        return max(c.margins.values())
-
-    grid = np.geomspace(lambda_lower_ratio * lam_max, lam_max, grid_points)
-    grid[-1] = lam_max
-    cands = [at(l) for l in grid]
-    feasible = [i for i, c in enumerate(cands) if c.feasible]
-    if not feasible:
-        best = min(cands, key=worst)
-        active = max(best.margins, key=best.margins.get)
-        ok = False
-    else:
-        ok = True
-        i = min(feasible, key=lambda j: cands[j].objective)
-        left = grid[i - 1] if i > 0 else None
-        right = grid[i + 1] if i + 1 < grid.size else grid[i]
-        boundary = None
-        if left is not None and not cands[i - 1].feasible:
-            a, b = left, grid[i]                    # a infeasible, b feasible
-            while (b - a) / b > rtol:
-                mid = math.sqrt(a * b)
-                if at(mid).feasible:
-                    b = mid
-                else:
-                    a = mid
-            boundary, infeasible_side = b, a
-            low_end = b
-        else:
-            low_end = left if left is not None else grid[i]
-        best = cands[i]
-        if boundary is not None and at(boundary).objective < best.objective:
-            best = at(boundary)
-
-        def penalised(log_lam):
-            c = at(math.exp(log_lam))
-            return c.objective if c.feasible else c.objective * (2.0 + worst(c)) + 1e12
-
-        if right > low_end:
-            res = minimize_scalar(penalised, bounds=(math.log(low_end), math.log(right)), method="bounded",
-                                  options={"xatol": rtol})
-            c = at(math.exp(res.x))
-            if c.feasible and c.objective < best.objective:
-                best = c
-        lam = best.lambda_min
-        if boundary is not None and lam == boundary:
-            bad = at(infeasible_side)
-            active = max((c for c in CONSTRAINTS if bad.margins[c] > _FEASIBLE_TOL), key=bad.margins.get)
-        elif lam >= lam_max * (1.0 - 10 * rtol):
-            active = "validity"
-        else:
-            active = "none"
-
-    refs = []
-    if baselines:
-        theta = plant.dead_time
-        pp = pole_placement_pid(abs(gain), tau1_min, tau2_min, 1.0)
-        refs.append(evaluate("worksheet lambda=1 min", sign * pp.k, pp.ti / to_min, max(pp.td, 0.0) / to_min,
-                             lambda_min=1.0, valid=pp.valid))
-        kc, ti, td, tc = imc_sopdt_pid(abs(gain), tau1, tau2, theta)
-        refs.append(evaluate("IMC (SOPDT script)", sign * kc, ti, td, extra={"tc_min": tc * to_min}))
-        kc, ti, td, tc = simc_sopdt_pid(abs(gain), tau1, tau2, theta)
-        refs.append(evaluate("SIMC (tc = theta)", sign * kc, ti, td, extra={"tc_min": tc * to_min}))
-
-    load = cl.load_step(plant, best.closed_loop.pid, setpoint, duration=duration, method=method)
+def _result(scenario: TuningScenario, choice: LambdaChoice, refs: tuple[TuningCandidate, ...], load,
+            seconds: float) -> TuneResult:
+    """Assemble the :class:`TuneResult` (every evaluation counted: the search's and the baselines')."""
     return TuneResult(
-        load_response=load,
-        best=best, active_constraint=active, feasible=ok, baselines=tuple(refs), lambda_max_min=lam_max,
-        objective=objective,
-        limits={"cv_limits": [lo, hi], "max_overshoot_pct": max_overshoot_pct,
-                "max_saturated_s": max_saturated_s, "ms_max": ms_max},
-        setpoint=float(setpoint), start_pv=float(start_pv), update=upd, time_unit_s=time_unit_s,
-        sopdt={"gain": gain, "tau1_min": tau1_min, "tau2_min": tau2_min, "dead_time_min": plant.dead_time * to_min},
-        evaluations=evaluations[0], seconds=_time.perf_counter() - clock)
-
-
-def default_targets(log) -> tuple[float, float]:
-    """``(start_pv, setpoint)``: the initial steady PV (mean before the first CV move) and
-    start + half the PV range, rounded to a tenth of the range's decade (114 -> 250 for the Hot Rod)."""
-    cv, pv = np.asarray(log.cv), np.asarray(log.pv)
-    moved = np.nonzero(np.abs(cv - cv[0]) > 1e-9)[0]
-    start = float(np.mean(pv[: max(int(moved[0]) if moved.size else 1, 1)]))
-    span = float(np.ptp(pv))
-    if span <= 0:
-        return start, start
-    step = 10.0 ** (math.floor(math.log10(span)) - 1)
-    sign = 1.0 if pv[-1] >= start else -1.0
-    return start, round((start + sign * span / 2) / step) * step
+        load_response=load, best=choice.best, active_constraint=choice.active_constraint, feasible=choice.feasible,
+        baselines=refs, lambda_max_min=choice.lambda_max, objective=scenario.objective,
+        limits=scenario.limits.to_dict(), setpoint=float(scenario.setpoint), start_pv=float(scenario.start_pv),
+        update=scenario.update, time_unit_s=scenario.time_unit_s, sopdt=scenario.sopdt_dict(),
+        evaluations=choice.evaluations + len(refs), seconds=seconds)

@@ -1,0 +1,118 @@
+r"""PID tuning rules for the SOPDT model: the worksheet's pole placement, IMC and SIMC.
+
+Pole placement (the seed worksheet): for the SOPDT model without dead time
+:math:`G/((\tau_0 s+1)(\tau_1 s+1))` and an ideal PID
+:math:`K(1 + 1/(\tau_i s) + \tau_d s)`, placing the three closed-loop poles at
+:math:`-1/\lambda` gives
+
+.. math::
+
+    K = \frac{3\tau_0\tau_1 - \lambda^2}{\lambda^2 G},\quad
+    \tau_i = \frac{3\lambda\tau_0\tau_1 - \lambda^3}{\tau_0\tau_1},\quad
+    \tau_d = \lambda\,\frac{-3\tau_0\tau_1 + \lambda\tau_0 + \lambda\tau_1}{-3\tau_0\tau_1 + \lambda^2}.
+
+Valid while :math:`K > 0` (:math:`\lambda^2 < 3\tau_0\tau_1`) and
+:math:`\tau_d \ge 0` (:math:`\lambda \le 3\tau_0\tau_1/(\tau_0+\tau_1)`).
+Source: P. Nachtwey, "Calculate System ID for Ron Beaufort's 'Hot Rod'",
+2004-10-02 (the seed worksheet).
+
+The IMC rule of the common SOPDT tuning script and Skogestad's SIMC rule are the
+baselines :func:`hotrod_nlp.tuning.tune.tune_lambda` compares with.  Every rule is a
+formula on ``(gain, lags, dead time)`` in any one time unit; none simulates (so
+the seed worksheet can use them without the closed-loop machinery).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from hotrod_nlp.tuning.plc import series_to_ideal
+
+__all__ = ["PolePlacement", "pole_placement_pid", "pole_placement_lambda_max", "imc_sopdt_pid", "simc_sopdt_pid",
+           "IMC_TC_LAG_FRACTION", "IMC_TC_DEAD_TIME_FACTOR", "SIMC_TC_LAG_FRACTION", "SIMC_INTEGRAL_FACTOR"]
+
+#: IMC script: the closed-loop time constant is at least this fraction of the slower lag ...
+IMC_TC_LAG_FRACTION = 0.1
+#: ... and at least this multiple of the dead time.
+IMC_TC_DEAD_TIME_FACTOR = 0.8
+#: SIMC without dead time: tc = this fraction of the slower lag (Skogestad's "tight" tc = theta otherwise).
+SIMC_TC_LAG_FRACTION = 0.1
+#: SIMC: the series integral time is at most this multiple of tc + theta.
+SIMC_INTEGRAL_FACTOR = 4.0
+
+
+@dataclass(frozen=True)
+class PolePlacement:
+    """PID gains from pole placement; times in the unit of ``tau`` and ``lam``."""
+
+    k: float
+    ti: float
+    td: float
+    lam: float
+    lambda_max: float  # largest lambda with td >= 0
+    valid: bool        # k > 0 and td >= 0
+
+    def summary(self) -> str:
+        flag = "" if self.valid else "  (OUTSIDE the formulas' validity)"
+        return f"lambda={self.lam:g}: K={self.k:.6g}, Ti={self.ti:.6g}, Td={self.td:.6g}{flag}"
+
+    def to_dict(self) -> dict:
+        return {"k": self.k, "ti": self.ti, "td": self.td, "lambda": self.lam, "lambda_max": self.lambda_max,
+                "valid": self.valid}
+
+
+def pole_placement_lambda_max(tau0: float, tau1: float) -> float:
+    """Largest lambda with a non-negative derivative time, 3 tau0 tau1 / (tau0 + tau1)."""
+    return 3.0 * tau0 * tau1 / (tau0 + tau1)
+
+
+def pole_placement_pid(gain: float, tau0: float, tau1: float, lam: float) -> PolePlacement:
+    """The worksheet's pole-placement PID (all times in one unit, e.g. minutes)."""
+    p = 3.0 * tau0 * tau1
+    k = (p - lam**2) / (lam**2 * gain)
+    ti = (p * lam - lam**3) / (tau0 * tau1)
+    td = lam * (-p + lam * tau0 + lam * tau1) / (-p + lam**2)
+    lam_max = pole_placement_lambda_max(tau0, tau1)
+    valid = bool(k > 0 and td >= 0 and math.isfinite(k))
+    return PolePlacement(k=k, ti=ti, td=td, lam=lam, lambda_max=lam_max, valid=valid)
+
+
+def imc_sopdt_pid(gain: float, tau1: float, tau2: float, dead_time: float) -> tuple[float, float, float, float]:
+    r"""IMC-style rule of the common SOPDT tuning script (ideal form; any one time unit).
+
+    .. math::
+
+        t_c = \max(0.1\max(\tau_1,\tau_2),\ 0.8\theta),\quad
+        K_c = \frac{\tau_1+\tau_2}{G(t_c+\theta)},\quad T_i = \tau_1+\tau_2,\quad
+        T_d = \frac{\tau_1\tau_2}{\tau_1+\tau_2}.
+
+    Returns ``(kc, ti, td, tc)``.
+    """
+    tc = max(IMC_TC_LAG_FRACTION * max(tau1, tau2), IMC_TC_DEAD_TIME_FACTOR * dead_time)
+    kc = (tau1 + tau2) / (gain * (tc + dead_time))
+    return kc, tau1 + tau2, tau1 * tau2 / (tau1 + tau2), tc
+
+
+def simc_sopdt_pid(gain: float, tau1: float, tau2: float, dead_time: float,
+                   tc: float | None = None) -> tuple[float, float, float, float]:
+    r"""SIMC rule for SOPDT (Skogestad, J. Process Control 13 (2003) 291-309, table 1), as ideal PID.
+
+    Series (interacting) form with :math:`\tau_1 \ge \tau_2` and the "tight"
+    choice :math:`t_c = \theta` (when :math:`\theta = 0`,
+    :math:`t_c = 0.1\tau_1`):
+
+    .. math::
+
+        K_c' = \frac{\tau_1}{G(t_c+\theta)},\quad T_i' = \min(\tau_1, 4(t_c+\theta)),\quad T_d' = \tau_2,
+
+    converted to ideal form by :func:`hotrod_nlp.tuning.plc.series_to_ideal`.
+    Returns ``(kc, ti, td, tc)``.
+    """
+    t1, t2 = max(tau1, tau2), min(tau1, tau2)
+    if tc is None:
+        tc = dead_time if dead_time > 0 else SIMC_TC_LAG_FRACTION * t1
+    kc_s = t1 / (gain * (tc + dead_time))
+    ti_s = min(t1, SIMC_INTEGRAL_FACTOR * (tc + dead_time))
+    kc, ti, td = series_to_ideal(kc_s, ti_s, t2)
+    return kc, ti, td, tc
