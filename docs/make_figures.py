@@ -26,8 +26,7 @@ SHOWN = ("data_model", "residuals", "finding_pv_level", "finding_autocorrelation
 
 
 def main(argv=None) -> int:
-    from hotrod_nlp.io import read_log
-    from hotrod_nlp.io import register_input, write_atomic
+    from hotrod_nlp.io import read_log, write_atomic
     from hotrod_nlp.workflows.pipeline import analyse
     from hotrod_nlp.report import make_figures
 
@@ -38,7 +37,6 @@ def main(argv=None) -> int:
     parser.add_argument("--max-fits", type=int, default=None)
     args = parser.parse_args(sys.argv[1:] if argv is None else argv)
     path = Path(args.log)
-    register_input(path)
     log = read_log(path)
     say = lambda m: print(f"[make_figures] {m}", file=sys.stderr, flush=True)  # noqa: E731
     t0 = time.perf_counter()
@@ -48,7 +46,7 @@ def main(argv=None) -> int:
     out = HERE / "figures"
     for name in SHOWN:
         if name in figures:
-            write_atomic(out / f"hotrod_{name}.png", figures[name].png)
+            write_atomic(out / f"hotrod_{name}.png", figures[name].png, protect=(path,))
             say(f"wrote {out / f'hotrod_{name}.png'} ({figures[name].width} x {figures[name].height})")
     print(numbers(analysis, seconds))
     return 0

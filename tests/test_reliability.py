@@ -419,7 +419,7 @@ def test_write_atomic_interrupt_mid_write_keeps_old_file(tmp_path, monkeypatch):
     assert _leftovers(tmp_path) == []
 
 
-def test_write_atomic_refuses_registered_input(tmp_path):
+def test_write_atomic_refuses_a_protected_input(tmp_path):
     log = tmp_path / "Hotrod.txt"
     log.write_text("time\tCO\tPV\n")
     with pytest.raises(OptionError, match="it is an input of this run") as info:
@@ -445,7 +445,7 @@ def test_write_atomic_refuses_protected_and_links(tmp_path):
     assert log.read_text() == "data\n"
 
 
-def test_reading_a_log_registers_it(tmp_path):
+def test_a_logs_source_protects_it(tmp_path):
     from hotrod_nlp.io import read_log
 
     path = _write_log(tmp_path / "report.md", *log_clean_step())
