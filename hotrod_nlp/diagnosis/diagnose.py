@@ -49,10 +49,10 @@ import numpy as np
 from hotrod_nlp.diagnosis.causes import cause_ids, get
 from hotrod_nlp.diagnosis.noise import noise_floor
 from hotrod_nlp.diagnosis.ranking import rank_candidates
-from hotrod_nlp.diagnosis.residuals import STRUCTURE_FACTOR, residual_findings
+from hotrod_nlp.diagnosis.residuals import STRUCTURE_FACTOR, fit_findings
 from hotrod_nlp.diagnosis.validation import validate_baseline, validate_cause
 from hotrod_nlp.errors import OptionError
-from hotrod_nlp.ident.models import DEAD_TIME, SOPDT
+from hotrod_nlp.ident.models import SOPDT
 from hotrod_nlp.ident.shooting import fit
 
 __all__ = [
@@ -238,9 +238,7 @@ class _Baseline:
     @classmethod
     def of(cls, log, baseline) -> "_Baseline":
         bp = dict(baseline.params)
-        lag = bp.get("tau1", 0.0) + bp.get("tau2", 0.0)
-        findings = tuple(residual_findings(log.time, log.cv, log.pv, baseline.fitted, dead_time=bp[DEAD_TIME],
-                                           lag=lag, units=dict(getattr(log, "units", {}) or {})))
+        findings = tuple(fit_findings(log, baseline))
         floor, q, sigma2 = noise_floor(log.pv, baseline.residuals)
         k = len(SOPDT.parameters) + 1
         mse = float(baseline.mse)

@@ -48,6 +48,7 @@ __all__ = [
     "residual_test",
     "residual_tests",
     "residual_findings",
+    "fit_findings",
     "pv_resolution",
     "noise_variance",
     "noise_floor",
@@ -222,6 +223,15 @@ def residual_findings(time, cv, pv, fitted, *, dead_time=0.0, lag=None, units=No
     return [f for f in findings if f is not None]
 
 
+def fit_findings(log, fit) -> list[Finding]:
+    """:func:`residual_findings` of a fitted model on its log: the correlation horizon is the sum of
+    its two lags, the CV is delayed by its dead time (what the diagnosis and the report both test)."""
+    params = dict(fit.params)
+    return residual_findings(log.time, log.cv, log.pv, fit.fitted, dead_time=params["dead_time"],
+                             lag=params.get("tau1", 0.0) + params.get("tau2", 0.0),
+                             units=dict(getattr(log, "units", {}) or {}))
+
+
 # ----------------------------------------------------------------------------- statistics
 
 
@@ -308,8 +318,8 @@ def _noise(c: ResidualContext) -> Finding:
 def _noise_floor(c: ResidualContext) -> Finding:
     pu = c.units["pv"]
     ratio = c.mse / c.floor if c.floor > 0 else float("inf")
-    evidence = Evidence("variance_levels", {"mse": c.mse, "floor": c.floor, "quantisation": c.resolution * c.resolution / 12,
-                                            "noise": c.noise},
+    evidence = Evidence("variance_levels", {"mse": c.mse, "floor": c.floor, "resolution": c.resolution,
+                                            "quantisation": c.resolution * c.resolution / 12, "noise": c.noise},
                         f"The model's MSE is {ratio:.3g} x the floor (threshold {STRUCTURE_FACTOR:g}).")
     return Finding("noise_floor", ratio, STRUCTURE_FACTOR, "fail" if c.structured else "pass",
                    f"simulation MSE {c.mse:.4g} {pu}² is {ratio:.3g} x the noise floor {c.floor:.4g} {pu}²: "

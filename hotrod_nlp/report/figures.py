@@ -15,21 +15,13 @@ from typing import Callable
 import numpy as np
 
 from hotrod_nlp.diagnosis.diagnose import fit_candidate
-from hotrod_nlp.diagnosis.residuals import Z99
 from hotrod_nlp.ident import shooting
 from hotrod_nlp.ident.models import SOPDT
 from hotrod_nlp.report.canvas import BASELINE_COLOURS, COLOURS, Figure, new_figure, png_bytes
-from hotrod_nlp.report.evidence import acf, ccf, delayed_moves, figure_finding, horizon, noise_levels
+from hotrod_nlp.report.evidence import figure_finding, finding, findings_of
 from hotrod_nlp.report.formatting import axis_label, log_units
 
 __all__ = ["make_figures", "validation_split"]
-
-
-def _finding(analysis, test):
-    """The diagnosis' finding of residual test ``test``, or None."""
-    d = analysis.diagnosis
-    findings = d.findings if d is not None else ()
-    return next((f for f in findings if f.test == test), None)
 
 
 def _figure_data_model(analysis) -> Figure:
@@ -67,13 +59,14 @@ def _figure_data_model(analysis) -> Figure:
 
 
 def _figure_residuals(analysis) -> Figure:
-    """``residuals``: the simulation error with the noise floor, its autocorrelation and its cross-correlation."""
+    """``residuals``: the simulation error with the noise floor, its autocorrelation and its cross-correlation,
+    as the residual tests computed them (their evidence)."""
     log, fit, units = analysis.log, analysis.fit, log_units(analysis.log)
     t = np.asarray(log.time, float)
     e = np.asarray(fit.residuals, float)
-    floor, q, sigma2, mse = noise_levels(analysis)
-    h = float(log.sample_period)
-    max_lag = horizon(analysis)
+    findings = findings_of(analysis)
+    levels = finding(findings, "noise_floor").evidence.data
+    floor, q, sigma2, mse = levels["floor"], levels["resolution"], levels["noise"], levels["mse"]
     fig, ax = new_figure("residuals", 3, 1)
     a0, a1, a2 = ax[0, 0], ax[1, 0], ax[2, 0]
     sq = f" {units['pv']}²" if units["pv"] else ""
@@ -93,30 +86,21 @@ def _figure_residuals(analysis) -> Figure:
     a0.grid(alpha=0.3)
     a0.set_title("Simulation error and the noise floor")
 
-    lags = np.arange(max_lag + 1) * h
-    rho = acf(e, max_lag)
-    f_acf = _finding(analysis, "autocorrelation")
-    bound = f_acf.threshold if f_acf is not None else Z99 / math.sqrt(e.size)
-    a1.vlines(lags, 0, rho, color=COLOURS["fit"], lw=1)
-    a1.axhspan(-bound, bound, color=COLOURS["bound"], alpha=0.2, label=f"99 % white bound ±{bound:.3g}")
+    auto = finding(findings, "autocorrelation").evidence.data
+    a1.vlines(auto["lag"], 0, auto["value"], color=COLOURS["fit"], lw=1)
+    a1.axhspan(-auto["bound"], auto["bound"], color=COLOURS["bound"], alpha=0.2,
+               label=f"99 % white bound ±{auto['bound']:.3g}")
     a1.set_ylabel("autocorrelation")
     a1.set_xlabel(axis_label("lag", units["time"]))
     a1.legend(loc="upper right", fontsize=8)
     a1.grid(alpha=0.3)
 
-    du, _, _ = delayed_moves(analysis)
-    if np.any(du != 0):
-        cross = ccf(e, du, max_lag)
-        f_ccf = _finding(analysis, "cross_correlation")
-        if f_ccf is not None:
-            bound_u = f_ccf.threshold
-        else:
-            rho_u = acf(du, max_lag)
-            n_eff = e.size / max(1.0 + 2.0 * float(np.sum(rho[1:] * rho_u[1:])), 1e-9)
-            bound_u = Z99 / math.sqrt(max(n_eff, 1.0))
-        a2.vlines(lags, 0, cross, color="tab:purple", lw=1)
-        a2.axhspan(-bound_u, bound_u, color=COLOURS["bound"], alpha=0.2,
-                   label=f"99 % bound (Bartlett) ±{bound_u:.3g}")
+    cross = finding(findings, "cross_correlation")  # absent when the CV never moves
+    if cross is not None:
+        data = cross.evidence.data
+        a2.vlines(data["lag"], 0, data["value"], color="tab:purple", lw=1)
+        a2.axhspan(-data["bound"], data["bound"], color=COLOURS["bound"], alpha=0.2,
+                   label=f"99 % bound (Bartlett) ±{data['bound']:.3g}")
         a2.legend(loc="upper right", fontsize=8)
     a2.set_ylabel("cross-corr. with CV moves")
     a2.set_xlabel(axis_label("lag after the delayed CV move", units["time"]))
