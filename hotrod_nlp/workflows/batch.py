@@ -46,7 +46,7 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 
 from hotrod_nlp.errors import OptionError
-from hotrod_nlp.io import write_atomic
+from hotrod_nlp.io import ProtectedFiles, write_atomic
 from hotrod_nlp.workflows.attention import ATTENTION_LABELS, attention
 from hotrod_nlp.workflows.loop import (RESULT_FORMAT, base_document, file_sha256, finish_document, loop_hash,
                                        one_line, run_loop)
@@ -217,18 +217,19 @@ def _run_dask(specs, run_id, workers, scheduler, on_result):
 def _refuse_overwriting_inputs(out_dir: Path, specs, manifest):
     """Refuse, before any loop runs, an output path that is one of the inputs (a log or the manifest).
 
-    One set lookup per output: write_atomic's per-write ``protect`` list would cost
-    O(loops^2) file-system calls on a plant-sized batch.
+    The inputs are resolved once (:class:`~hotrod_nlp.io.ProtectedFiles`: real paths and hard
+    links), so each output costs one lookup, not one per loop; they are returned, for every
+    write of the batch to protect.
     """
-    inputs = {os.path.realpath(s.log) for s in specs}
-    if isinstance(manifest, (str, os.PathLike)):
-        inputs.add(os.path.realpath(manifest))
+    manifests = [manifest] if isinstance(manifest, (str, os.PathLike)) else []
+    inputs = ProtectedFiles.of([s.log for s in specs] + manifests)
     outputs = [out_dir / name for name in _BATCH_FILES]
     outputs += [out_dir / "loops" / f"{s.id}.json" for s in specs]
     for path in outputs:
-        if os.path.realpath(path) in inputs:
+        if path in inputs:
             raise OptionError(f"refusing to write {path}: it is an input of this batch (choose another output "
                               "directory with -o)")
+    return inputs
 
 
 def _loops_dir(out_dir: Path) -> Path:
@@ -286,7 +287,7 @@ def run_batch(manifest, out_dir, *, workers: int = 2, scheduler: str | None = No
     specs = tuple(read_manifest(manifest) if isinstance(manifest, (str, os.PathLike)) else manifest)
     specs = tuple(s if s.diagnose is not None else replace(s, diagnose=bool(diagnose)) for s in specs)
     out_dir = Path(out_dir)
-    _refuse_overwriting_inputs(out_dir, specs, manifest)
+    inputs = _refuse_overwriting_inputs(out_dir, specs, manifest)
     loops_dir = _loops_dir(out_dir)
     run_id = run_id or _new_run_id()
 
@@ -296,7 +297,7 @@ def run_batch(manifest, out_dir, *, workers: int = 2, scheduler: str | None = No
     tally = _Tally(len(todo), len(skipped), say)
 
     def on_result(doc):
-        write_atomic(loops_dir / f"{doc['loop_id']}.json", _json_text(doc))
+        write_atomic(loops_dir / f"{doc['loop_id']}.json", _json_text(doc), protect=inputs)
         docs[doc["loop_id"]] = doc
         tally(doc)
 
@@ -313,5 +314,5 @@ def run_batch(manifest, out_dir, *, workers: int = 2, scheduler: str | None = No
                          skipped=tuple(skipped), failed=tuple(d["loop_id"] for d in results if d["status"] == "failed"),
                          ranking=ranking, workers=0 if scheduler else int(workers), scheduler=scheduler,
                          seconds=_time.perf_counter() - t_start)
-    write_atomic(out_dir / "batch.json", _json_text(result.to_dict()))
+    write_atomic(out_dir / "batch.json", _json_text(result.to_dict()), protect=inputs)
     return result
