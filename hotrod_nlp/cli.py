@@ -13,7 +13,14 @@ import argparse
 import importlib
 import sys
 
-__all__ = ["main", "COMMANDS"]
+from hotrod_nlp import __version__
+from hotrod_nlp.errors import HotrodError
+
+__all__ = ["main", "COMMANDS", "build_parser"]
+
+#: Exit status of a user error (bad log, bad option), and of Ctrl-C (128 + SIGINT).
+EXIT_USER_ERROR = 2
+EXIT_INTERRUPTED = 130
 
 #: subcommand name -> one-line help.  The module is hotrod_nlp.commands.<name>.
 COMMANDS = {
@@ -32,17 +39,18 @@ class _Parser(argparse.ArgumentParser):
     """argparse that exits with status 2 and one line (its default is usage + line)."""
 
     def error(self, message):  # noqa: D401 - argparse API
-        self.exit(2, f"{self.prog}: error: {message}\n")
+        self.exit(EXIT_USER_ERROR, f"{self.prog}: error: {message}\n")
 
 
 def _command_module(name):
+    """The subcommand's module, imported now: the documented exception to module-level imports,
+    so that a command pays only for its own dependencies."""
     return importlib.import_module(f"hotrod_nlp.commands.{name}")
 
 
 def build_parser(only=None):
+    """The ``hotrod`` parser; with ``only``, just that subcommand's options are added (its module imported)."""
     parser = _Parser(prog="hotrod", description="Identify, diagnose and tune PID loops from PLC trend logs.")
-    from hotrod_nlp import __version__
-
     parser.add_argument("--version", action="version", version=f"hotrod_nlp {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
     for name, help_text in COMMANDS.items():
@@ -56,23 +64,22 @@ def build_parser(only=None):
 
 
 def main(argv=None) -> int:
-    from hotrod_nlp.errors import HotrodError
-
+    """Run ``hotrod`` with ``argv`` (default ``sys.argv[1:]``); returns the exit status."""
     argv = sys.argv[1:] if argv is None else list(argv)
     chosen = next((a for a in argv if a in COMMANDS), None)
     parser = build_parser(only=chosen)
     args = parser.parse_args(argv)
     if getattr(args, "command", None) is None:
         parser.print_help(sys.stderr)
-        return 2
+        return EXIT_USER_ERROR
     try:
         return int(args._run(args) or 0)
     except HotrodError as exc:
         print(f"hotrod {args.command}: error: {exc}", file=sys.stderr)
-        return 2
+        return EXIT_USER_ERROR
     except KeyboardInterrupt:
         print(f"hotrod {args.command}: interrupted", file=sys.stderr)
-        return 130
+        return EXIT_INTERRUPTED
     except BrokenPipeError:
         return 0
 

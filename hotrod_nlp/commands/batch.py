@@ -10,11 +10,17 @@ from __future__ import annotations
 import os
 
 from hotrod_nlp.commands.common import Progress, add_output_arguments, emit_json
+from hotrod_nlp.errors import OptionError
+from hotrod_nlp.workflows.batch import run_batch
 
 __all__ = ["add_arguments", "run"]
 
+#: Exit status when at least one loop failed (its error is in its result file and the summary).
+EXIT_LOOP_FAILED = 1
+
 
 def add_arguments(parser):
+    """MANIFEST, -o/--out, --scheduler, --workers, --no-diagnose, --force, --json, --quiet."""
     parser.add_argument("manifest", metavar="MANIFEST",
                         help="CSV or TOML file listing the loops (log paths relative to it; see docs/batch.md)")
     parser.add_argument("-o", "--out", required=True, metavar="DIR",
@@ -31,9 +37,7 @@ def add_arguments(parser):
 
 
 def run(args) -> int:
-    from hotrod_nlp.workflows.batch import run_batch
-    from hotrod_nlp.errors import OptionError
-
+    """Run the batch; print its summary (or its JSON); exit status 0, or 1 when a loop failed."""
     workers = (os.cpu_count() or 1) if args.workers is None else args.workers
     if workers < 0:
         raise OptionError(f"--workers {workers}: expected 0 (serial) or a positive number of worker processes")
@@ -44,4 +48,4 @@ def run(args) -> int:
         emit_json(result.to_dict())
     else:
         print(result.summary())
-    return 1 if result.failed else 0
+    return EXIT_LOOP_FAILED if result.failed else 0

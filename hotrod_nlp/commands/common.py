@@ -3,14 +3,13 @@
 from __future__ import annotations
 
 import json
-import math
 import sys
 
+from hotrod_nlp.diagnosis.checks import check_log
 from hotrod_nlp.io import to_jsonable
 
 __all__ = ["add_log_arguments", "load_log", "emit_json", "Progress", "add_output_arguments",
            "with_data_warnings"]
-
 
 
 def _column(value):
@@ -47,6 +46,7 @@ def add_log_arguments(parser, *, log_required=True):
 
 
 def add_output_arguments(parser):
+    """--json (only JSON on stdout) and --quiet (no progress on stderr)."""
     parser.add_argument("--json", action="store_true", help="print only JSON on stdout")
     parser.add_argument("--quiet", action="store_true", help="no progress on stderr")
 
@@ -72,8 +72,6 @@ def with_data_warnings(out: dict, log) -> dict:
     (docs/data.md lists the data-check ids; docs/cli.md the fit's).  Loader notes (what the
     loader repaired or resampled) go to ``out["log_notes"]``.
     """
-    from hotrod_nlp.diagnosis.checks import check_log
-
     warnings = [dict(w, severity=w.get("severity", "warning")) for w in out.get("warnings", [])
                 if isinstance(w, dict)]
     warnings += [c.to_dict() for c in check_log(log)]
@@ -84,6 +82,7 @@ def with_data_warnings(out: dict, log) -> dict:
 
 
 def emit_json(obj, stream=None):
+    """``obj`` as indented JSON on ``stream`` (default stdout); numpy values converted, NaN and inf as null."""
     stream = sys.stdout if stream is None else stream
     json.dump(to_jsonable(obj), stream, indent=2, allow_nan=False)
     stream.write("\n")

@@ -12,6 +12,8 @@ from __future__ import annotations
 import time as _time
 
 from hotrod_nlp.commands.common import Progress, emit_json
+from hotrod_nlp.commands.report import add_report_arguments, run_report
+from problems.plant import EFFECT_PARAMETER, demo_log
 
 __all__ = ["add_arguments", "run", "DEFAULT_DIR", "demo_summary"]
 
@@ -19,9 +21,12 @@ __all__ = ["add_arguments", "run", "DEFAULT_DIR", "demo_summary"]
 DEFAULT_DIR = "hotrod_demo_report"
 
 
-def add_arguments(parser):
-    from hotrod_nlp.commands.report import add_report_arguments
+#: Below this magnitude a printed value is round-off (e.g. a derivative time that is 0) and prints as 0.
+_ROUND_OFF = 1e-12
 
+
+def add_arguments(parser):
+    """--seed, then the report options of ``hotrod report`` (-o defaults to :data:`DEFAULT_DIR`)."""
     parser.add_argument("--seed", type=int, default=0, help="noise seed of the virtual hot rod (default 0)")
     add_report_arguments(parser, default_dir=DEFAULT_DIR)
 
@@ -29,8 +34,6 @@ def add_arguments(parser):
 def demo_summary(analysis, truth, report, seconds) -> dict:
     """The demo's result as a dict (its JSON): truth, diagnosis, fit, PID, RS500, report, seconds."""
     fit, d, t = analysis.fit, analysis.diagnosis, analysis.tuning
-    from problems.plant import EFFECT_PARAMETER
-
     effect = truth["effect"]
     out = {
         "report": report.path, "figures": list(report.figures), "format": report.format,
@@ -58,10 +61,11 @@ def demo_summary(analysis, truth, report, seconds) -> dict:
 
 def _g(x) -> str:
     """4 significant digits; a round-off residue (|x| < 1e-12, e.g. a derivative time that is 0) prints as 0."""
-    return "0" if abs(x) < 1e-12 else f"{x:.4g}"
+    return "0" if abs(x) < _ROUND_OFF else f"{x:.4g}"
 
 
 def _text(s) -> str:
+    """The demo's summary (:func:`demo_summary`) as the lines ``hotrod demo`` prints."""
     lines = ["hotrod demo: the virtual hot rod (5400 samples at 1 s, CV staircase with reversals)"]
     h = s["hidden_effect"]
     lines.append(f"  hidden effect:  {h['effect']}" + (f" ({h['parameter']} = {h['value']:.4g})" if h["parameter"] else ""))
@@ -101,9 +105,7 @@ def _text(s) -> str:
 
 
 def run(args) -> int:
-    from hotrod_nlp.commands.report import run_report
-    from problems.plant import demo_log
-
+    """Simulate the virtual hot rod, run the pipeline, write the report; print the summary (or its JSON)."""
     t0 = _time.perf_counter()
     progress = Progress(quiet=args.quiet or args.json, prefix="hotrod demo")
     progress("simulating the virtual hot rod")

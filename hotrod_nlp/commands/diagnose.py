@@ -5,14 +5,14 @@ from __future__ import annotations
 from hotrod_nlp.commands.common import (Progress, add_log_arguments, add_output_arguments, emit_json, load_log,
                                         with_data_warnings)
 from hotrod_nlp.diagnosis.causes import cause_ids
+from hotrod_nlp.diagnosis.diagnose import MAX_FITS, diagnose
+from hotrod_nlp.errors import OptionError
 
 __all__ = ["add_arguments", "run"]
 
 
-
 def _causes(text):
-    from hotrod_nlp.errors import OptionError
-
+    """The cause ids of ``--causes`` (comma-separated), refused when one is not a registered cause."""
     ids = [c.strip() for c in text.split(",") if c.strip()]
     known = cause_ids()
     bad = [c for c in ids if c not in known]
@@ -22,18 +22,17 @@ def _causes(text):
 
 
 def add_arguments(parser):
+    """LOG and the log options, --causes, --max-fits, --json, --quiet."""
     add_log_arguments(parser)
     parser.add_argument("--causes", default=",".join(cause_ids()), metavar="ID[,ID...]",
                         help="comma-separated cause ids to consider (default all: " + ", ".join(cause_ids()) + ")")
-    parser.add_argument("--max-fits", type=int, default=3, metavar="K",
-                        help="fit the K best-ranked candidates fully (default 3)")
+    parser.add_argument("--max-fits", type=int, default=MAX_FITS, metavar="K",
+                        help=f"fit the K best-ranked candidates fully (default {MAX_FITS})")
     add_output_arguments(parser)
 
 
 def run(args) -> int:
-    from hotrod_nlp.diagnosis.diagnose import diagnose
-    from hotrod_nlp.errors import OptionError
-
+    """Diagnose the log; print the diagnosis (or its JSON with the data checks); exit status 0."""
     causes = _causes(args.causes)
     if args.max_fits < 1:
         raise OptionError("--max-fits must be at least 1")

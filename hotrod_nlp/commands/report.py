@@ -3,6 +3,10 @@
 from __future__ import annotations
 
 from hotrod_nlp.commands.common import Progress, add_log_arguments, add_output_arguments, emit_json, load_log
+from hotrod_nlp.errors import OptionError
+from hotrod_nlp.report import check_output, write_report
+from hotrod_nlp.report.writer import FORMATS
+from hotrod_nlp.workflows.pipeline import analyse
 
 __all__ = ["add_arguments", "run", "add_report_arguments", "run_report"]
 
@@ -12,7 +16,7 @@ def add_report_arguments(parser, default_dir=None):
     parser.add_argument("-o", "--output", metavar="DIR", default=default_dir, required=default_dir is None,
                         help="folder for report.html / report.md and the PNG figures"
                              + (f" (default {default_dir})" if default_dir else ""))
-    parser.add_argument("--format", choices=("html", "md"), default="html",
+    parser.add_argument("--format", choices=FORMATS, default="html",
                         help="html: self-contained report.html, figures embedded (default); md: report.md linking the PNGs")
     parser.add_argument("--setpoint", type=float, default=None, metavar="SP",
                         help="target of the tuning's setpoint step (default as hotrod tune)")
@@ -29,16 +33,16 @@ def add_report_arguments(parser, default_dir=None):
 
 
 def add_arguments(parser):
+    """LOG and the log options, then the report options (:func:`add_report_arguments`)."""
     add_log_arguments(parser)
     add_report_arguments(parser)
 
 
 def run_report(args, log, progress, title=None):
-    """Run the pipeline on ``log`` and write the report; returns ``(analysis, report)``."""
-    from hotrod_nlp.errors import OptionError
-    from hotrod_nlp.workflows.pipeline import analyse
-    from hotrod_nlp.report import check_output, write_report
+    """Run the pipeline on ``log`` and write the report; returns ``(analysis, report)``.
 
+    The output folder, the CV limits and the update period are checked before any stage runs.
+    """
     check_output(args.output, args.format)
     lo, hi = args.cv_limits
     if not lo < hi:
@@ -53,6 +57,7 @@ def run_report(args, log, progress, title=None):
 
 
 def run(args) -> int:
+    """Write the report of the log; print its path (or its JSON); exit status 0."""
     log = load_log(args)
     progress = Progress(quiet=args.quiet or args.json, prefix="hotrod report")
     analysis, report = run_report(args, log, progress)
