@@ -45,6 +45,7 @@ from dataclasses import dataclass
 from typing import Callable
 
 from hotrod_nlp.errors import OptionError
+from hotrod_nlp.io.units import seconds_per
 
 __all__ = [
     "rs500_gain",
@@ -81,8 +82,8 @@ CV_SPAN_PCT = 100.0
 RS500_RG1_SCALE = 100
 #: Largest value of a (signed 16-bit) control-block word.
 RS500_WORD_MAX = 32767
-#: Seconds per minute (Logix PID's independent gains are per second).
-SECONDS_PER_MINUTE = 60.0
+#: Seconds per minute (Logix PID's independent gains are per second), from the one time-unit table.
+SECONDS_PER_MINUTE = seconds_per("min")
 #: Ti = 4 Td up to this rounding of 1 - 4 Td/Ti counts as a double zero (Ti' = Td').
 _DOUBLE_ZERO_TOL = 1e-12
 
@@ -367,6 +368,22 @@ def plc_settings(k: float, ti_min: float, td_min: float, update_s: float, *, pv_
 
     Gains are magnitudes; the control action (E = SP - PV for a positive
     process gain) is set separately in the instruction.
+
+    Parameters
+    ----------
+    k, ti_min, td_min : float
+        The ideal PID: gain in CV % per PV unit (its sign gives the action), times in minutes.
+    update_s : float
+        Loop update period, seconds.
+    pv_span, cv_span : float
+        PV units per full scale of the input, CV % of the output's full scale.
+    input_counts, output_counts : float
+        Full scales of the analog words (instructions on raw counts: the RS500).
+
+    Returns
+    -------
+    dict
+        One entry per instruction (its ``key``), in registry order, then ``action`` and ``pv_span``.
     """
     scaling = PLCScaling(pv_span=pv_span, cv_span=cv_span, input_counts=input_counts, output_counts=output_counts)
     out = {instruction.key: instruction.settings(k, ti_min, td_min, update_s, scaling)

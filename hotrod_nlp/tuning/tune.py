@@ -188,7 +188,21 @@ def choose_lambda(scenario: TuningScenario, *, grid_points: int = DEFAULT_GRID_P
                   lambda_lower_ratio: float = DEFAULT_LAMBDA_LOWER_RATIO, rtol: float = DEFAULT_RTOL) -> LambdaChoice:
     """The λ search of the module docstring: grid, bisection on the feasibility boundary, Brent.
 
-    Every λ is simulated once (cached); ``evaluations`` counts them.
+    Parameters
+    ----------
+    scenario : TuningScenario
+        What each λ's PID is evaluated on.
+    grid_points : int
+        Log-spaced lambdas in ``[lambda_lower_ratio * lambda_max, lambda_max]``.
+    lambda_lower_ratio : float
+        Lower end of the grid as a fraction of ``lambda_max``.
+    rtol : float
+        Relative tolerance of the bisection and of the Brent search (on log λ).
+
+    Returns
+    -------
+    LambdaChoice
+        Every λ is simulated once (cached); ``evaluations`` counts them.
     """
     lam_max = pole_placement_lambda_max(scenario.tau1_min, scenario.tau2_min)
     cache: dict[float, TuningCandidate] = {}
@@ -295,9 +309,41 @@ def tune_lambda(model, params: Mapping[str, float], *, setpoint: float, start_pv
     run through the default load step.  ``params`` may be a compiled
     :class:`~hotrod_nlp.tuning.closed_loop.Plant`.
 
-    Parameters are in the model's time unit except ``update`` and
-    ``max_saturated_s``, which are in seconds, like ``time_unit_s`` (seconds
-    per model time unit).  Returns a :class:`TuneResult`.
+    Parameters
+    ----------
+    model : hotrod_nlp.ident.models.Model
+        The identified model.
+    params : mapping or Plant
+        Its parameters (with ``dead_time``), or the compiled plant.
+    setpoint, start_pv : float
+        The setpoint step tuned on, PV units (``start_pv`` is required).
+    cv_limits : (float, float)
+        CV clamp, %.
+    update : float
+        PID update period, seconds.
+    objective : str
+        ``"iae"`` or ``"itae"`` (:data:`hotrod_nlp.tuning.scenario.OBJECTIVES`).
+    max_overshoot_pct, max_saturated_s, ms_max : float
+        The constraints' limits (%, seconds, -).
+    time_unit_s : float
+        Seconds per model time unit.
+    duration : float or None
+        Simulated horizon, model time units (default: :func:`~hotrod_nlp.tuning.closed_loop.default_duration`).
+    pv_quantum, derivative_filter, anti_windup, method
+        Options of the simulated PID and integrator.
+    grid_points, lambda_lower_ratio, rtol
+        The search's grid and tolerance (:func:`choose_lambda`).
+    baselines : bool
+        Evaluate the baseline rules too.
+
+    Returns
+    -------
+    TuneResult
+
+    Raises
+    ------
+    hotrod_nlp.errors.OptionError
+        On a bad option (see :meth:`~hotrod_nlp.tuning.scenario.TuningScenario.build`).
     """
     clock = time.perf_counter()
     limits = TuningLimits(cv_limits=cv_limits, max_overshoot_pct=max_overshoot_pct, max_saturated_s=max_saturated_s,
