@@ -6,7 +6,7 @@ import math
 
 import numpy as np
 
-__all__ = ["log_units", "axis_label", "fmt"]
+__all__ = ["log_units", "axis_label", "fmt", "unit_in_log_units"]
 
 #: Significant digits of a number in a table cell or a sentence, unless the caller asks for others.
 DIGITS = 4
@@ -40,3 +40,18 @@ def fmt(x, digits=DIGITS):
     if not math.isfinite(x):
         return MISSING if math.isnan(x) else ("∞" if x > 0 else "−∞")
     return f"{x:.{digits}g}"
+
+
+def unit_in_log_units(code: str, units: dict) -> str:
+    """A parameter's unit code (``"pv/cv"``, ``"time"``, ``"1/pv"``, ``"1"``, ...; see
+    :class:`hotrod_nlp.ident.models.Parameter`) written in the log's units.
+
+    ``pv``, ``cv`` and ``time`` become the log's units; an empty numerator is written ``1``
+    (``1/%``); a dimensionless result (``1``, or ``1/`` over a unit the log does not state) is "".
+    """
+    names = {"pv": units["pv"], "cv": units["cv"], "time": units["time"], "1": "1"}
+    numerator, _, denominator = code.partition("/")
+    top = names.get(numerator, numerator) or "1"
+    bottom = names.get(denominator, denominator) if denominator else ""
+    text = f"{top}/{bottom}" if bottom else top
+    return "" if text == "1" else text

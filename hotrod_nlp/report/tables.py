@@ -10,8 +10,10 @@ from __future__ import annotations
 
 from typing import NamedTuple
 
+from hotrod_nlp.diagnosis import causes
 from hotrod_nlp.diagnosis.causes import effect_parameter
-from hotrod_nlp.report.formatting import MISSING, fmt, log_units
+from hotrod_nlp.ident.models import DEAD_TIME, SOPDT
+from hotrod_nlp.report.formatting import MISSING, fmt, log_units, unit_in_log_units
 
 __all__ = ["Table", "TABLE_SECTIONS", "make_tables"]
 
@@ -28,18 +30,21 @@ class Table(NamedTuple):
     note: str
 
 
-def _param_unit(name, units):
-    """The unit of model parameter ``name`` in the log's units ("" when it has none or is unknown)."""
-    pu, cu, tu = units["pv"], units["cv"], units["time"]
-    return {"gain": f"{pu}/{cu}" if pu else f"1/{cu}", "tau1": tu, "tau2": tu, "tau3": tu, "dead_time": tu,
-            "ambient": pu, "loss_quadratic": f"1/{pu}" if pu else "", "cv_exponent": "", "backlash_width": cu,
-            "cv_saturation": cu, "ambient_rate": f"{pu}/{tu}", "tau1_cool": tu}.get(name, "")
+def _unit_codes(model, *extra) -> dict:
+    """Parameter name -> unit code of ``model``'s parameters, the dead time and ``extra`` parameters."""
+    return {**{p.name: p.unit for p in model.parameters + tuple(extra)}, DEAD_TIME: "time"}
+
+
+def _param_unit(codes: dict, name: str, units) -> str:
+    """The unit of parameter ``name`` in the log's units, as its declaration states it ("" if it has none)."""
+    return unit_in_log_units(codes[name], units) if name in codes else ""
 
 
 def _fit_table(fit, units):
-    names = list(fit.model.parameter_names) + ["dead_time"]
+    names = list(fit.model.parameter_names) + [DEAD_TIME]
+    codes = _unit_codes(fit.model)
     rows = [[n, fmt(fit.params[n], 6), fmt(fit.stderr.get(n), 3), fmt(fit.stderr_white.get(n), 3),
-             _param_unit(n, units)] for n in names]
+             _param_unit(codes, n, units)] for n in names]
     return Table(
         f"{fit.model.name.upper()} by multiple shooting ({'converged' if fit.success else 'FAILED'}: "
         f"{fit.solver.status}, {fit.solver.iterations} iterations)",
@@ -51,14 +56,17 @@ def _fit_table(fit, units):
 
 def _extended_table(diagnosis, units):
     c = diagnosis.candidate(diagnosis.cause)
-    rows = [[n, fmt(v, 6), fmt(c.stderr.get(n), 3), _param_unit(n, units)] for n, v in c.params.items()]
+    cause = causes.get(c.cause)
+    codes = _unit_codes(cause.model, cause.effect)
+    rows = [[n, fmt(v, 6), fmt(c.stderr.get(n), 3), _param_unit(codes, n, units)] for n, v in c.params.items()]
     return Table(f"extended model: {c.cause}", ["parameter", "value", "std. error", "unit"],
                  rows, f"MSE {c.mse:.4g}, validation MSE {fmt(c.validation_mse)}.")
 
 
 def _arx_table(search, units):
     b = search.best
-    rows = [["T", str(b.T), "samples"], ["d", str(b.d), "samples"], ["gain", fmt(b.gain, 6), _param_unit("gain", units)],
+    gain_unit = _param_unit(_unit_codes(SOPDT), "gain", units)
+    rows = [["T", str(b.T), "samples"], ["d", str(b.d), "samples"], ["gain", fmt(b.gain, 6), gain_unit],
             ["tau (fast, slow)", ", ".join(fmt(x, 6) for x in b.tau), units["time"]],
             ["ambient", fmt(b.ambient, 6), units["pv"]], ["implied dead time", fmt(b.dead_time, 4), units["time"]],
             ["worksheet ISE (decimated)", fmt(b.ise, 6), ""], ["mse_1s (whole record)", fmt(b.mse_1s, 6), ""]]
