@@ -14,6 +14,7 @@ from hotrod_nlp.diagnosis import causes
 from hotrod_nlp.diagnosis.causes import effect_parameter
 from hotrod_nlp.ident.models import DEAD_TIME, SOPDT
 from hotrod_nlp.report.formatting import MISSING, fmt, log_units, unit_in_log_units
+from hotrod_nlp.tuning.plc import INSTRUCTIONS
 
 __all__ = ["Table", "TABLE_SECTIONS", "make_tables"]
 
@@ -128,17 +129,31 @@ def _pid_table(t, units):
         + ". See docs/tune.md.")
 
 
+#: Labels of the instruction entries that are not fields of a form (the RS500's control-block words).
+_ENTRY_LABELS = {"update_s": "loop update (s)", "words_rg1": "words (RG = 1)", "in_range": "in range"}
+
+
+def _entry_cell(value) -> str:
+    return ", ".join(f"{k} {v}" for k, v in value.items()) if isinstance(value, dict) else fmt(value, 6)
+
+
+def _instruction_rows(instruction, entry) -> list:
+    """Rows of one registered PLC instruction (:data:`hotrod_nlp.tuning.plc.INSTRUCTIONS`)."""
+    if not instruction.flat:
+        return [[f"{instruction.label} ({form.name})", name, fmt(value, 6)]
+                for form in instruction.forms for name, value in (entry.get(form.name) or {}).items()]
+    (form,) = instruction.forms
+    rows = [["", f"{f.label} ({f.unit or 'unitless'})", fmt(entry[f.key], 6)] for f in form.fields]
+    fields = {f.key for f in form.fields}
+    rows += [["", _ENTRY_LABELS.get(key, key), fmt(value, 4) if key == "update_s" else _entry_cell(value)]
+             for key, value in entry.items() if key not in fields]
+    rows[0][0] = instruction.name
+    return rows
+
+
 def _plc_table(plc):
-    rs = plc["rs500"]
-    rows = [["RSLogix 500 PID", "Kc (unitless)", fmt(rs["kc"], 6)], ["", "Ti (min/repeat)", fmt(rs["ti_min"], 6)],
-            ["", "Td (min)", fmt(rs["td_min"], 6)], ["", "loop update (s)", fmt(rs["update_s"], 4)],
-            ["", "words (RG = 1)", ", ".join(f"{k} {v}" for k, v in rs["words_rg1"].items())],
-            ["", "in range", fmt(rs["in_range"])]]
-    for key, title in (("logix_pid", "Logix PID"), ("logix_pide", "Logix PIDE")):
-        block = plc.get(key) or {}
-        for form in ("dependent", "independent"):
-            for name, value in (block.get(form) or {}).items():
-                rows.append([f"{title} ({form})", name, fmt(value, 6)])
+    rows = [row for instruction in INSTRUCTIONS if plc.get(instruction.key)
+            for row in _instruction_rows(instruction, plc[instruction.key])]
     rows.append(["control action", "", str(plc.get("action", ""))])
     return Table("PLC instruction settings", ["instruction", "setting", "value"], rows,
                  f"PV span {plc.get('pv_span')} (PV units per 16384 counts for the RS500). See docs/tune.md.")
