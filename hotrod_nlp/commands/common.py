@@ -6,7 +6,7 @@ import json
 import sys
 
 from hotrod_nlp.diagnosis.checks import check_log
-from hotrod_nlp.io import to_jsonable
+from hotrod_nlp.io import read_log, to_jsonable
 
 __all__ = ["add_log_arguments", "load_log", "emit_json", "Progress", "add_output_arguments",
            "with_data_warnings"]
@@ -57,8 +57,6 @@ def load_log(args):
     Its :attr:`~hotrod_nlp.io.Log.source` is ``args.log``: the writers protect it, so no
     output is written over the input.
     """
-    from hotrod_nlp.io import read_log
-
     return read_log(args.log, time=args.time, cv=args.cv, pv=args.pv, resample=args.resample,
                     time_unit=args.time_unit, decimal=args.decimal, delimiter=args.delimiter,
                     mask_bad_cells=args.mask_bad_cells, mask_sentinels=args.mask_sentinels,

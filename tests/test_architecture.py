@@ -1,0 +1,102 @@
+"""The house plan of docs/architecture.md, checked on the source: layers, imports, function length.
+
+Truth: the rules as docs/architecture.md states them (an independent statement of intent, not
+derived from the code).  Each test reads the package's source with :mod:`ast`, so a new upward
+import, a library import of the CLI, a function-level import of an internal module or an
+over-long function fails here with the file and line.
+"""
+
+from __future__ import annotations
+
+import ast
+from pathlib import Path
+
+import pytest
+
+PACKAGE = Path(__file__).resolve().parents[1] / "hotrod_nlp"
+
+#: Layers from the bottom; a module may import its own layer and the layers below it.
+LAYERS = ("errors", "io", "ident", "diagnosis", "tuning", "workflows", "report", "cli")
+#: Third-party packages a function may import lazily (docs/architecture.md, "Import rules").
+LAZY_ALLOWED = ("matplotlib", "dask", "cvxpy", "scipy.signal")
+#: Longest function without a comment saying why it must be longer (issue 16).
+MAX_FUNCTION_LINES = 100
+
+
+def _modules():
+    return sorted(p for p in PACKAGE.rglob("*.py"))
+
+
+def _layer(path: Path) -> str:
+    parts = path.relative_to(PACKAGE).parts
+    if parts[0] in ("commands", "cli.py"):
+        return "cli"
+    if parts[0] == "__init__.py":
+        return "errors"  # the package docstring and version: below everything
+    return parts[0].removesuffix(".py")
+
+
+def _imported_layer(module: str) -> str | None:
+    """The layer of an imported ``hotrod_nlp.<x>...`` module, None for anything else."""
+    parts = module.split(".")
+    if parts[0] != "hotrod_nlp" or len(parts) < 2:
+        return None
+    return "cli" if parts[1] in ("commands", "cli") else parts[1]
+
+
+def _imports(tree):
+    for node in ast.walk(tree):
+        if isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
+            yield node, node.module
+        elif isinstance(node, ast.Import):
+            for alias in node.names:
+                yield node, alias.name
+
+
+@pytest.mark.parametrize("path", _modules(), ids=lambda p: str(p.relative_to(PACKAGE)))
+def test_imports_flow_down_the_layers(path):
+    own = LAYERS.index(_layer(path))
+    for node, module in _imports(ast.parse(path.read_text(encoding="utf-8"))):
+        layer = _imported_layer(module)
+        if layer is not None:
+            assert LAYERS.index(layer) <= own, f"{path}:{node.lineno} imports {module} (layer {layer} above {_layer(path)})"
+
+
+def test_the_library_never_imports_the_cli():
+    for path in _modules():
+        if _layer(path) == "cli":
+            continue
+        for node, module in _imports(ast.parse(path.read_text(encoding="utf-8"))):
+            assert not module.startswith(("hotrod_nlp.commands", "hotrod_nlp.cli")), f"{path}:{node.lineno}"
+
+
+def test_the_library_never_imports_the_problems():
+    # the virtual plant is the tests' truth: only the CLI's demo may use it
+    for path in _modules():
+        if path.relative_to(PACKAGE).parts[:2] == ("commands", "demo.py"):
+            continue
+        for node, module in _imports(ast.parse(path.read_text(encoding="utf-8"))):
+            assert not module.startswith("problems"), f"{path}:{node.lineno} imports {module}"
+
+
+def test_imports_are_module_level():
+    for path in _modules():
+        tree = ast.parse(path.read_text(encoding="utf-8"))
+        for function in (n for n in ast.walk(tree) if isinstance(n, (ast.FunctionDef, ast.AsyncFunctionDef))):
+            for node, module in _imports(function):
+                assert module.startswith(LAZY_ALLOWED), (
+                    f"{path}:{node.lineno}: {module} imported inside {function.name}(); import it at module "
+                    f"level (lazy imports are for {', '.join(LAZY_ALLOWED)} only)")
+
+
+def test_functions_are_short_or_say_why():
+    for path in _modules():
+        lines = path.read_text(encoding="utf-8").splitlines()
+        tree = ast.parse("\n".join(lines))
+        for function in (n for n in ast.walk(tree) if isinstance(n, (ast.FunctionDef, ast.AsyncFunctionDef))):
+            length = function.end_lineno - function.lineno + 1
+            if length > MAX_FUNCTION_LINES:
+                body = lines[function.lineno - 1:function.end_lineno]
+                assert any("long because" in line for line in body if line.strip().startswith("#")), (
+                    f"{path}:{function.lineno}: {function.name}() is {length} lines; split it or say why "
+                    "in a comment ('# long because ...')")
