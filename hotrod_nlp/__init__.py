@@ -1,20 +1,22 @@
 """hotrod_nlp: identify process models from PLC trend logs and tune PID loops.
 
-Submodules are imported lazily: ``import hotrod_nlp`` is cheap, and a command
-pays only for what it uses (cvxpy and matplotlib take seconds to import).
+``import hotrod_nlp`` is cheap: the sub-packages are imported when used, so a command pays only
+for what it needs (cvxpy and matplotlib take seconds to import).
 
-Modules, one concept each:
+The package is in layers; each imports only from the layers before it
+(``docs/architecture.md`` has the rules, the data flow and the recipes):
 
-- :mod:`hotrod_nlp.io.data`      -- reading and checking trend logs
-- :mod:`hotrod_nlp.ident.arx`       -- the seed worksheet's ARX least squares, automated
-- :mod:`hotrod_nlp.ident.models`    -- declarative continuous-time process models
-- :mod:`hotrod_nlp.ident.shooting`  -- multiple-shooting transcription fitted by IPOPT
-- :mod:`hotrod_nlp.diagnosis.diagnose`  -- residual tests, candidate extensions, named causes
-- :mod:`hotrod_nlp.tuning.tune`      -- PID tuning by optimisation over lambda
-- :mod:`hotrod_nlp.tuning.plc`       -- PID settings for PLC instructions
-- :mod:`problems.plant`     -- the virtual hot rod used by ``hotrod demo``
+- :mod:`hotrod_nlp.errors`    -- the one-line errors every layer raises
+- :mod:`hotrod_nlp.io`        -- trend logs in (``Log``, the readers), result files out
+- :mod:`hotrod_nlp.ident`     -- models, the one integrator, the ARX fit and search, the multiple-shooting fit
+- :mod:`hotrod_nlp.diagnosis` -- data checks, residual tests, the registry of causes, the diagnosis
+- :mod:`hotrod_nlp.tuning`    -- closed-loop simulation, PID tuning over lambda, PLC settings
+- :mod:`hotrod_nlp.workflows` -- the seed worksheet, the pipeline on one log, the plant-wide batch
 - :mod:`hotrod_nlp.report`    -- HTML / markdown reports with figures
-- :mod:`hotrod_nlp.cli`       -- the ``hotrod`` command
+- :mod:`hotrod_nlp.cli`       -- the ``hotrod`` command (one module per subcommand in ``commands``)
+
+The virtual hot rod that ``hotrod demo`` runs on, and every generated problem with its ground
+truth, live beside the package in ``problems``.
 """
 
 __version__ = "0.1.0"
