@@ -10,7 +10,7 @@ meaningful on a noisy shared machine; each timing is the median of
 ``--repeats`` runs (3 by default).  Methods:
 
 * seed ARX at the worksheet's T = 19, d = 12 (``hotrod_nlp.ident.arx.fit_arx``);
-* automated ARX (``hotrod_nlp.ident.arx.search_arx``);
+* automated ARX (``hotrod_nlp.ident.arx_search.search_arx``);
 * Nelder--Mead + odeint (:func:`benchmarks.baselines.fit_nelder_mead_odeint`,
   2 x 1000 evaluations, the scripts' linear ``interp1d`` input);
 * ``least_squares`` + exact ZOH simulator
@@ -48,6 +48,10 @@ from pathlib import Path
 import numpy as np
 
 from benchmarks import baselines
+from hotrod_nlp.ident import shooting
+from hotrod_nlp.ident.arx import fit_arx
+from hotrod_nlp.ident.arx_search import search_arx
+from hotrod_nlp.io import log_from_arrays, read_log
 
 __all__ = ["main"]
 
@@ -103,8 +107,6 @@ def _generated_problems(count, quick):
 
 def _own_problem(seed, n=2400, noise_sd=0.2, resolution=1.0, sample_period=1.0):
     """Fallback generator: staircase CV, exact ZOH simulation, noise, whole-unit quantisation."""
-    from hotrod_nlp.io import log_from_arrays
-
     rng = np.random.default_rng(1000 + seed)
     truth = dict(gain=rng.uniform(2.0, 5.0), tau1=rng.uniform(120, 240), tau2=rng.uniform(20, 60),
                  dead_time=rng.uniform(5, 30), ambient=rng.uniform(60, 90))
@@ -136,22 +138,6 @@ def _problem_of_length(n):
     return log, truth, "own generator"
 
 
-def _rough_start(log):
-    """Start values when hotrod_nlp.ident.arx is unavailable: a steady-state regression and the largest step."""
-    time_, cv, pv = np.asarray(log.time), np.asarray(log.cv), np.asarray(log.pv)
-    changes = np.flatnonzero(np.diff(cv)) + 1
-    ends = np.append(changes, len(cv)) - 1            # last sample of each hold
-    gain, ambient = np.polyfit(cv[ends], pv[ends], 1) if len(np.unique(cv[ends])) > 1 else (1.0, pv[0] - cv[0])
-    k = changes[np.argmax(np.abs(np.diff(cv)[changes - 1]))]
-    after = pv[k:] - pv[k - 1]
-    moved = np.flatnonzero(np.abs(after) > 2.5)
-    dead_time = float(time_[k + moved[0]] - time_[k]) if moved.size else 0.0
-    target = 0.63 * (gain * (cv[k] - cv[k - 1]))
-    reach = np.flatnonzero(np.abs(after) >= abs(target))
-    total = float(time_[k + reach[0]] - time_[k]) - dead_time if reach.size else 10 * log.sample_period
-    return dict(gain=float(gain), tau1=0.75 * total, tau2=0.25 * total, dead_time=dead_time, ambient=float(ambient))
-
-
 # ----------------------------------------------------------------------------- methods
 
 
@@ -167,21 +153,17 @@ def _warm_up():
     baselines.fit_nelder_mead_odeint(time_, cv, pv, dict(truth, gain=2.2), maxiter=20, restarts=1)
 
 
-def run_methods(log, truth, *, repeats, nm_repeats, arx, shooting):
+def run_methods(log, truth, *, repeats, nm_repeats):
     """Every method on one log; rows of dicts."""
-    rows, start = [], None
+    rows = []
     time_, cv, pv = (np.asarray(a, float) for a in (log.time, log.cv, log.pv))
-    if arx is not None:
-        seed, t_seed, _ = _timed(lambda: arx.fit_arx(log, 19, 12), repeats)
-        rows.append(_arx_row("seed ARX (T=19, d=12)", seed, t_seed))
-        search, t_search, _ = _timed(lambda: arx.search_arx(log), repeats)
-        best = search.best
-        rows.append(_arx_row(f"automated ARX (T={best.T}, d={best.d})", best, t_search))
-        start = _ordered(best.continuous_start())
-        start_note = "automated ARX continuous_start()"
-    if start is None:
-        start = _rough_start(log)
-        start_note = "rough step/steady-state start (hotrod_nlp.ident.arx unavailable)"
+    seed, t_seed, _ = _timed(lambda: fit_arx(log, 19, 12), repeats)
+    rows.append(_arx_row("seed ARX (T=19, d=12)", seed, t_seed))
+    search, t_search, _ = _timed(lambda: search_arx(log), repeats)
+    best = search.best
+    rows.append(_arx_row(f"automated ARX (T={best.T}, d={best.d})", best, t_search))
+    start = _ordered(best.continuous_start())
+    start_note = "automated ARX continuous_start()"
 
     nm, t_nm, _ = _timed(lambda: baselines.fit_nelder_mead_odeint(time_, cv, pv, start), nm_repeats)
     rows.append(dict(method="Nelder-Mead + odeint (2 x 1000 ev.)", params=nm.params, mse=nm.mse, seconds=t_nm,
@@ -190,18 +172,16 @@ def run_methods(log, truth, *, repeats, nm_repeats, arx, shooting):
     ls, t_ls, _ = _timed(lambda: baselines.fit_least_squares_exact(time_, cv, pv, start), repeats)
     rows.append(dict(method="least_squares + exact ZOH", params=ls.params, mse=ls.mse, seconds=t_ls,
                      ok=ls.success, note=f"{ls.nfev} evaluations, status {ls.status}"))
-    if shooting is not None:
-        kwargs = {} if arx is not None else {"start": start}
-        cold_began = _clock.perf_counter()
-        shooting.fit(log, **kwargs)                     # first call builds the NLP for this length
-        cold = _clock.perf_counter() - cold_began
-        fit, t_fit, _ = _timed(lambda: shooting.fit(log, **kwargs), repeats)
-        rows.append(dict(method="CasADi multiple shooting", params=_ordered(fit.params), mse=fit.mse,
-                         seconds=t_fit, ok=bool(fit.success),
-                         note=f"{fit.solver.status}, {getattr(fit.solver, 'attempts', 1)} IPOPT solves (integer delays "
-                              f"{', '.join(str(m) for m, *_ in getattr(fit, 'delay_search', ()))}), "
-                              f"{fit.solver.iterations} it., IPOPT {fit.solver.seconds:.3f} s, "
-                              f"first call (NLP build) {cold:.3f} s"))
+    cold_began = _clock.perf_counter()
+    shooting.fit(log)                                   # first call builds the NLP for this length
+    cold = _clock.perf_counter() - cold_began
+    fit, t_fit, _ = _timed(lambda: shooting.fit(log), repeats)
+    rows.append(dict(method="CasADi multiple shooting", params=_ordered(fit.params), mse=fit.mse,
+                     seconds=t_fit, ok=bool(fit.success),
+                     note=f"{fit.solver.status}, {fit.solver.attempts} IPOPT solves (integer delays "
+                          f"{', '.join(str(m) for m, *_ in fit.delay_search)}), "
+                          f"{fit.solver.iterations} it., IPOPT {fit.solver.seconds:.3f} s, "
+                          f"first call (NLP build) {cold:.3f} s"))
     for row in rows:
         row["errors"] = _errors(row["params"], truth, log.sample_period) if truth else None
     return rows, start, start_note
@@ -234,20 +214,19 @@ def _errors(params, truth, period):
 # ----------------------------------------------------------------------------- scaling and CLI
 
 
-def scaling_table(lengths, *, repeats, arx, shooting, single_from=100_000):
+def scaling_table(lengths, *, repeats, single_from=100_000):
     """CasADi fit cost against N; from ``single_from`` samples on, one (first) call only."""
     rows = []
     for n in lengths:
         log, truth, source = _problem_of_length(n)
-        kwargs = {} if arx is not None else {"start": _rough_start(log)}
         began = _clock.perf_counter()
-        fit = shooting.fit(log, **kwargs)
+        fit = shooting.fit(log)
         cold = _clock.perf_counter() - began
         warm = None
         if n < single_from:
-            fit, warm, _ = _timed(lambda: shooting.fit(log, **kwargs), repeats)
+            fit, warm, _ = _timed(lambda: shooting.fit(log), repeats)
         time_, cv, pv = (np.asarray(a, float) for a in (log.time, log.cv, log.pv))
-        start = kwargs.get("start") or _ordered(arx.search_arx(log).best.continuous_start())
+        start = _ordered(search_arx(log).best.continuous_start())
         ls, t_ls, _ = _timed(lambda: baselines.fit_least_squares_exact(time_, cv, pv, start), repeats)
         rows.append(dict(n=n, cold=cold, warm=warm, ipopt=fit.solver.seconds, iterations=fit.solver.iterations,
                          success=bool(fit.success), mse=fit.mse, ls=t_ls, ls_ok=ls.success, source=source,
@@ -330,15 +309,10 @@ def main(argv=None) -> int:
     command = "python -m benchmarks.bench_fit" + (" --quick" if args.quick else "")
     began = _clock.perf_counter()
 
-    arx, arx_why = _optional("hotrod_nlp.ident.arx")
-    shooting, shooting_why = _optional("hotrod_nlp.ident.shooting")
     lines = ["# Fit benchmark: CasADi multiple shooting vs the usual script methods", "",
              f"Made by `{command}` on {_dt.date.today().isoformat()} (all methods in one run, side by side; "
              f"wall times are medians of {repeats} runs, Nelder-Mead + odeint {'1 run' if repeats == 1 else '3 runs on Hot Rod, 1 run on the generated problems'}).",
              "", "Machine: @MACHINE@.", "", TARGETS, ""]
-    for what, why in (("hotrod_nlp.ident.arx", arx_why), ("hotrod_nlp.ident.shooting", shooting_why)):
-        if why:
-            lines += [f"**{what} is not available** ({why}); its rows are missing.", ""]
 
     def log_progress(text):
         print(f"[bench_fit {(_clock.perf_counter() - began):6.1f} s] {text}", file=sys.stderr, flush=True)
@@ -347,11 +321,9 @@ def main(argv=None) -> int:
     # Hot Rod
     hotrod_summary = None
     if HOTROD.is_file():
-        from hotrod_nlp.io import read_log
-
         log_progress("Hot Rod")
         log = read_log(HOTROD)
-        rows, start, start_note = run_methods(log, None, repeats=repeats, nm_repeats=repeats, arx=arx, shooting=shooting)
+        rows, start, start_note = run_methods(log, None, repeats=repeats, nm_repeats=repeats)
         casadi = next((r for r in rows if r["method"].startswith("CasADi")), None)
         lines += [f"## Hot Rod (`{HOTROD}`, {log.n} samples at {log.sample_period:g} s)", "",
                   f"Start for the scipy baselines: {start_note}: "
@@ -389,7 +361,7 @@ def main(argv=None) -> int:
               "°F for the ambient (estimate minus truth; tau1 >= tau2 on both sides).", ""]
     for name, log, truth, description in problems:
         log_progress(name)
-        rows, start, start_note = run_methods(log, truth, repeats=repeats, nm_repeats=1, arx=arx, shooting=shooting)
+        rows, start, start_note = run_methods(log, truth, repeats=repeats, nm_repeats=1)
         casadi = next((r for r in rows if r["method"].startswith("CasADi")), None)
         t = _ordered(truth)
         lines += [f"### {name}: {description}", "",
@@ -399,26 +371,25 @@ def main(argv=None) -> int:
         lines.append("")
 
     # scaling
-    if shooting is not None:
-        log_progress("scaling " + ", ".join(str(n) for n in lengths))
-        scale = scaling_table(lengths, repeats=repeats, arx=arx, shooting=shooting)
-        lines += ["## Cost against record length N (CasADi fit; least_squares alongside)", "",
-                  f"Problems: {scale[0]['source']}.  'first call' is the whole fit(log) in a process that has not "
-                  "built the NLP for that length yet (build included); 'warm' is the median of later calls "
-                  f"(not repeated at N >= 100,000: one call takes minutes).  Exponent: log(t2/t1)/log(N2/N1) of the "
-                  "IPOPT time against the previous row (1 = linear).", "",
-                  "| N | first call s | warm s | IPOPT s | IPOPT s / iteration | iterations | exponent | success | MSE | "
-                  "dead time err (samples) | least_squares s |",
-                  "|---|---|---|---|---|---|---|---|---|---|---|"]
-        previous = None
-        for r in scale:
-            exponent = (math.log(r["ipopt"] / previous["ipopt"]) / math.log(r["n"] / previous["n"])) if previous else None
-            lines.append(f"| {r['n']:,} | {r['cold']:.3f} | {_f(r['warm'], '.3f')} | {r['ipopt']:.3f} | "
-                         f"{r['ipopt'] / max(r['iterations'], 1):.4f} | {r['iterations']} | {_f(exponent, '.2f')} | "
-                         f"{'yes' if r['success'] else 'NO'} | {r['mse']:.4f} | {r['dead_err']:+.3f} | "
-                         f"{r['ls']:.3f}{'' if r['ls_ok'] else ' (failed)'} |")
-            previous = r
-        lines.append("")
+    log_progress("scaling " + ", ".join(str(n) for n in lengths))
+    scale = scaling_table(lengths, repeats=repeats)
+    lines += ["## Cost against record length N (CasADi fit; least_squares alongside)", "",
+              f"Problems: {scale[0]['source']}.  'first call' is the whole fit(log) in a process that has not "
+              "built the NLP for that length yet (build included); 'warm' is the median of later calls "
+              f"(not repeated at N >= 100,000: one call takes minutes).  Exponent: log(t2/t1)/log(N2/N1) of the "
+              "IPOPT time against the previous row (1 = linear).", "",
+              "| N | first call s | warm s | IPOPT s | IPOPT s / iteration | iterations | exponent | success | MSE | "
+              "dead time err (samples) | least_squares s |",
+              "|---|---|---|---|---|---|---|---|---|---|---|"]
+    previous = None
+    for r in scale:
+        exponent = (math.log(r["ipopt"] / previous["ipopt"]) / math.log(r["n"] / previous["n"])) if previous else None
+        lines.append(f"| {r['n']:,} | {r['cold']:.3f} | {_f(r['warm'], '.3f')} | {r['ipopt']:.3f} | "
+                     f"{r['ipopt'] / max(r['iterations'], 1):.4f} | {r['iterations']} | {_f(exponent, '.2f')} | "
+                     f"{'yes' if r['success'] else 'NO'} | {r['mse']:.4f} | {r['dead_err']:+.3f} | "
+                     f"{r['ls']:.3f}{'' if r['ls_ok'] else ' (failed)'} |")
+        previous = r
+    lines.append("")
 
     # CLI
     if HOTROD.is_file():

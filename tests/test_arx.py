@@ -11,9 +11,10 @@ import math
 import numpy as np
 import pytest
 
-from hotrod_nlp.ident import arx
+from hotrod_nlp.ident import arx, arx_search
 from hotrod_nlp.io import log_from_arrays
 from hotrod_nlp.errors import LogError, OptionError
+from hotrod_nlp.workflows import worksheet as ws
 
 WS = 1e-6  # relative agreement for quantities the worksheet does not print directly
 
@@ -32,7 +33,7 @@ def all_printed(values, texts):
 
 @pytest.fixture(scope="module")
 def worksheet(hotrod_log):
-    return arx.seed_worksheet(hotrod_log)
+    return ws.seed_worksheet(hotrod_log)
 
 
 def test_theta_ise_poles_gain(worksheet):
@@ -152,6 +153,17 @@ def test_exact_recovery_when_the_arx_model_is_exact():
     assert r.mse_1s < 1e-15
 
 
+def test_seconds_per_unit_from_the_one_unit_table():
+    # the log's time unit converts through hotrod_nlp.io.units; none or an unknown unit counts as seconds
+    t = np.arange(1200, dtype=float)
+    cv = np.where(t >= 100, 80.0, 10.0)
+    pv = arx.simulate_sopdt(cv, 3.8, 170.0, 45.0, 12.0, 76.0, 1.0)
+    for unit, seconds in ((None, 1.0), ("s", 1.0), ("min", 60.0), ("hours", 3600.0), ("ms", 1e-3),
+                          ("furlongs", 1.0)):
+        log = log_from_arrays(t, cv, pv, units={"time": unit}, source="generated")
+        assert arx.fit_arx(log, 20, 12).seconds_per_unit == seconds, unit
+
+
 def test_implied_dead_time_fractional():
     # true dead time 17.3 s, fitted with d = 12 at T = 20: 5.3 s must come from the B coefficients.
     # The exact ZOH numerator then has 3 terms, the ARX 2, so the rule is approximate: measured 16.58 s.
@@ -170,7 +182,7 @@ def test_decimation_lag_is_added():
 # ------------------------------------------------------------------ the search
 
 def test_search_on_hotrod(hotrod_log, worksheet):
-    s = arx.search_arx(hotrod_log)
+    s = arx_search.search_arx(hotrod_log)
     assert s.criterion == "mse_1s"
     # issue 2: minimising the worksheet's ISE picks the degenerate T = 35, d = 3
     assert (s.ise_minimiser.T, s.ise_minimiser.d) == (35, 3)
@@ -194,8 +206,8 @@ def test_search_on_hotrod(hotrod_log, worksheet):
 
 
 def test_search_ranges_from_data(hotrod_log):
-    T_values, d_values, _ = arx.default_search_ranges(hotrod_log)
-    f = arx.step_features(hotrod_log)
+    T_values, d_values, _ = arx_search.default_search_ranges(hotrod_log)
+    f = arx_search.step_features(hotrod_log)
     # Hotrod.txt: CO steps at row 87 (t = 86 s), PV first leaves 114 at t = 108 s (the worksheet's
     # "about 22 seconds"); PV passes 10 % (140.4) at 154 s and 90 % (351.6) at 547 s
     assert f["dead_time"] == 22 and f["rise_10_90"] == 547 - 154
@@ -313,7 +325,7 @@ def test_continuous_start_falls_back_when_not_physical(noisy_log):
 
 def test_search_falls_back_to_constrained(noisy_log):
     # no least-squares candidate of the default grid is physical on this record
-    s = arx.search_arx(noisy_log)
+    s = arx_search.search_arx(noisy_log)
     assert not any(c.physical for c in s.candidates if c.method == "lstsq")
     assert s.best.physical and s.best.fallback and s.best.method == "constrained"
     # ground truth: the generating model's own mse_1s is the noise's sample variance (1.89 here);

@@ -5,12 +5,17 @@ Keys of ``--json`` are documented in docs/arx.md.
 
 from __future__ import annotations
 
+from hotrod_nlp.commands.common import (Progress, add_log_arguments, add_output_arguments, emit_json, load_log,
+                                        with_data_warnings)
+from hotrod_nlp.errors import OptionError
+from hotrod_nlp.ident.arx import fit_arx
+from hotrod_nlp.ident.arx_search import default_search_ranges, search_arx
+
 __all__ = ["add_arguments", "run"]
 
 
 def add_arguments(parser):
-    from hotrod_nlp.commands.common import add_log_arguments, add_output_arguments
-
+    """LOG and the log options, --T/--d or --auto (with --T-max, --d-max, --top), --no-fallback, --json, --quiet."""
     add_log_arguments(parser)
     parser.add_argument("--T", type=int, default=None, metavar="N", help="decimation in log samples")
     parser.add_argument("--d", type=int, default=None, metavar="N", help="PV shift (dead time) in log samples")
@@ -29,10 +34,7 @@ def add_arguments(parser):
 
 
 def run(args) -> int:
-    from hotrod_nlp.ident.arx import default_search_ranges, fit_arx, search_arx
-    from hotrod_nlp.commands.common import Progress, emit_json, load_log, with_data_warnings
-    from hotrod_nlp.errors import OptionError
-
+    """The ARX fit at --T/--d, or the T/d search with --auto; print it (or its JSON); exit status 0."""
     if args.auto and (args.T is not None or args.d is not None):
         raise OptionError("give either --auto or both --T and --d, not both")
     if not args.auto and (args.T is None or args.d is None):

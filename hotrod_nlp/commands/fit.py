@@ -6,17 +6,20 @@ import sys
 
 from hotrod_nlp.commands.common import (Progress, add_log_arguments, add_output_arguments, emit_json, load_log,
                                         with_data_warnings)
+from hotrod_nlp.ident import shooting
+from hotrod_nlp.ident.models import MODELS, get_model
 
 __all__ = ["add_arguments", "run"]
 
 
 def add_arguments(parser):
+    """LOG and the log options, --model, --ic, --hold, --allow-failure, --json, --quiet."""
     add_log_arguments(parser)
-    parser.add_argument("--model", default="sopdt", choices=("fopdt", "sopdt", "sopdt3"),
+    parser.add_argument("--model", default="sopdt", choices=tuple(MODELS),
                         help="model structure (default sopdt)")
-    parser.add_argument("--ic", default="steady", choices=("steady", "free", "rest"),
+    parser.add_argument("--ic", default="steady", choices=shooting.INITIAL_CONDITIONS,
                         help="initial condition: steady state at the first CV (default), estimated, or at rest at the first PV")
-    parser.add_argument("--hold", default="zoh", choices=("zoh", "linear"),
+    parser.add_argument("--hold", default="zoh", choices=shooting.HOLDS,
                         help="CV between samples: zero-order hold (default, as a PLC output) or linear interpolation")
     parser.add_argument("--allow-failure", action="store_true",
                         help="exit 0 even when the solver did not converge (the result is still marked unsuccessful)")
@@ -24,12 +27,11 @@ def add_arguments(parser):
 
 
 def run(args) -> int:
-    from hotrod_nlp.ident.models import get_model
-    from hotrod_nlp.ident.shooting import fit
-
+    """Fit the model; print the fit (or its JSON with the data checks); exit status 0, or 3 when IPOPT
+    did not converge (unless --allow-failure)."""
     log = load_log(args)
     progress = Progress(quiet=args.quiet or args.json)
-    result = fit(log, get_model(args.model), hold=args.hold, ic=args.ic, progress=progress)
+    result = shooting.fit(log, get_model(args.model), hold=args.hold, ic=args.ic, progress=progress)
     if args.json:
         emit_json(with_data_warnings(result.to_dict(), log))
     else:

@@ -2,30 +2,32 @@
 
 from __future__ import annotations
 
+from hotrod_nlp.commands.common import (Progress, add_log_arguments, add_output_arguments, emit_json, load_log,
+                                        with_data_warnings)
+from hotrod_nlp.workflows.worksheet import (WORKSHEET_D, WORKSHEET_INPUT_SPAN, WORKSHEET_LAMBDA_MIN, WORKSHEET_T,
+                                            seed_worksheet)
+
 __all__ = ["add_arguments", "run"]
 
 
 def add_arguments(parser):
-    from hotrod_nlp.commands.common import add_log_arguments, add_output_arguments
-
+    """LOG and the log options, the worksheet's --T, --d, --lam, --update, --input-span, --json, --quiet."""
     add_log_arguments(parser)
-    parser.add_argument("--T", type=int, default=19, metavar="N",
-                        help="decimation: ARX sample time in log samples (worksheet: 19)")
-    parser.add_argument("--d", type=int, default=12, metavar="N",
-                        help="dead time: PV shift in log samples (worksheet: 12)")
-    parser.add_argument("--lam", type=float, default=1.0, metavar="MIN",
-                        help="closed-loop time constant lambda in minutes (worksheet: 1)")
+    parser.add_argument("--T", type=int, default=WORKSHEET_T, metavar="N",
+                        help=f"decimation: ARX sample time in log samples (worksheet: {WORKSHEET_T})")
+    parser.add_argument("--d", type=int, default=WORKSHEET_D, metavar="N",
+                        help=f"dead time: PV shift in log samples (worksheet: {WORKSHEET_D})")
+    parser.add_argument("--lam", type=float, default=WORKSHEET_LAMBDA_MIN, metavar="MIN",
+                        help=f"closed-loop time constant lambda in minutes (worksheet: {WORKSHEET_LAMBDA_MIN:g})")
     parser.add_argument("--update", type=float, default=None, metavar="S",
                         help="PID update / simulation period in seconds (default: the log's sample period)")
-    parser.add_argument("--input-span", type=float, default=500.0, metavar="PV",
-                        help="PV span of 16384 input counts for the RS500 gain (worksheet: 500)")
+    parser.add_argument("--input-span", type=float, default=WORKSHEET_INPUT_SPAN, metavar="PV",
+                        help=f"PV span of 16384 input counts for the RS500 gain (worksheet: {WORKSHEET_INPUT_SPAN:g})")
     add_output_arguments(parser)
 
 
 def run(args) -> int:
-    from hotrod_nlp.ident.arx import seed_worksheet
-    from hotrod_nlp.commands.common import Progress, emit_json, load_log, with_data_warnings
-
+    """Recompute the worksheet on the log; print its summary (or its JSON with the data checks); exit status 0."""
     progress = Progress(args.quiet or args.json)
     log = load_log(args)
     progress(f"{log.source}: {log.n} samples; worksheet at T = {args.T}, d = {args.d}, lambda = {args.lam:g} min")

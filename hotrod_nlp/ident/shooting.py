@@ -67,7 +67,7 @@ import casadi as ca
 import numpy as np
 
 from hotrod_nlp.errors import HotrodError, OptionError
-from hotrod_nlp.ident import arx
+from hotrod_nlp.ident import arx_search
 from hotrod_nlp.ident.fit_warnings import PHI_AT_BOUND, FitFacts, fit_warnings, severity
 from hotrod_nlp.ident.integrate import delayed_inputs, rk4_piece, substeps_for
 from hotrod_nlp.ident.models import DEAD_TIME, SOPDT, Model
@@ -714,11 +714,11 @@ def _arx_start(log, model: Model) -> dict:
     """
     # A coarse (T, d) grid is enough for a start (the full search is `hotrod arx --auto`):
     # about 8 x 8 candidates instead of every pair, which matters on long records.
-    T_all, d_all, _ = arx.default_search_ranges(log)
+    T_all, d_all, _ = arx_search.default_search_ranges(log)
     T_values = sorted({int(round(v)) for v in np.geomspace(T_all[0], T_all[-1], _START_GRID_POINTS)})
     d_values = sorted({int(round(v)) for v in np.linspace(d_all[0], d_all[-1], _START_GRID_POINTS)})
     try:
-        start = dict(arx.search_arx(log, T_values, d_values).best.continuous_start())
+        start = dict(arx_search.search_arx_checked(log, T_values, d_values).best.continuous_start())
     except HotrodError:
         # no physical ARX model on any (T, d): a crude start from the record itself
         start = _crude_start(log)

@@ -36,13 +36,14 @@ from hotrod_nlp.diagnosis import checks
 from hotrod_nlp.diagnosis import diagnose as diagnose_mod
 from hotrod_nlp.diagnosis import causes
 from hotrod_nlp.errors import HotrodError
-from hotrod_nlp.ident import arx, shooting
+from hotrod_nlp.ident import arx_search, shooting
 from hotrod_nlp.ident.models import SOPDT
 from hotrod_nlp.io.units import SECONDS_PER_UNIT
 from hotrod_nlp.tuning.closed_loop import PID, compile_plant, setpoint_step
 from hotrod_nlp.tuning.plc import plc_settings
 from hotrod_nlp.tuning.scenario import default_targets
 from hotrod_nlp.tuning.tune import tune_lambda
+from hotrod_nlp.workflows import worksheet
 
 __all__ = ["Analysis", "analyse", "STAGES"]
 
@@ -63,8 +64,8 @@ class Analysis:
 
     log: object
     checks: tuple = ()
-    seed: object = None          # arx.WorksheetResult
-    arx: object = None           # arx.ArxSearch
+    seed: object = None          # worksheet.WorksheetResult
+    arx: object = None           # arx_search.ArxSearch
     fit: object = None           # shooting.FitResult
     diagnosis: object = None     # diagnose.Diagnosis
     tuning: object = None        # tune.TuneResult
@@ -164,9 +165,9 @@ def analyse(log, *, model=None, seed=True, diagnose=True, tune=True, setpoint=No
     out["checks"] = stages.run("checks", lambda: tuple(checks.check_log(log))) or ()
     if seed:
         say("seed worksheet method (T = 19, d = 12)")
-        out["seed"] = stages.run("seed", lambda: arx.seed_worksheet(log))
+        out["seed"] = stages.run("seed", lambda: worksheet.seed_worksheet(log))
     say("ARX: searching T and d")
-    out["arx"] = stages.run("arx", lambda: arx.search_arx(log))
+    out["arx"] = stages.run("arx", lambda: arx_search.search_arx(log))
     start = None
     if out["arx"] is not None:
         start = out["arx"].best.continuous_start()

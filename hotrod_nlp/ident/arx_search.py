@@ -1,0 +1,450 @@
+r"""The automated T/d search of the worksheet's ARX fit (``hotrod arx --auto``, the fit's start).
+
+The worksheet fixes the decimation ``T = 19`` and the PV shift ``d = 12``; its ISE cannot
+choose them, because it is averaged over different points for each ``T``.
+:func:`search_arx` fits every (T, d) of a grid (default :func:`default_search_ranges`,
+from the step response's apparent dead time and rise, :func:`step_features`) and ranks
+them by ``mse_1s``: the continuous-time equivalent of each fit simulated at the log's own
+rate over the whole record (:mod:`hotrod_nlp.ident.arx`, docs/arx.md).  The regressions
+of one T are solved as one batch (:func:`_batch_lstsq`), and the free runs and whole-record
+simulations of all candidates are one vectorised recursion each (the ``_grid_*``
+functions), so the default grid costs tens of milliseconds.  When no least-squares model
+is physical, the :data:`CONSTRAINED_SEARCH_COUNT` candidates of smallest ISE are refitted
+by the constrained QP.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from hotrod_nlp.errors import FitError, OptionError
+from hotrod_nlp.ident.arx import (MIN_REGRESSION_ROWS, REPEATED_POLE_SPLIT, REPEATED_RATE_RTOL, ArxData, ArxResult,
+                                  fit_arx_constrained_data, fit_arx_data, whole_samples)
+from hotrod_nlp.io import require_excitation
+
+__all__ = ["ArxCandidate", "ArxSearch", "search_arx", "search_arx_checked", "step_features",
+           "default_search_ranges", "CONSTRAINED_SEARCH_COUNT", "NO_STEP_GRID", "POINTS_ACROSS_RISE"]
+
+#: Candidates (smallest worksheet ISE) refitted by the QP when no least-squares fit is physical.
+CONSTRAINED_SEARCH_COUNT = 8
+#: Without a usable step response the grid is T = 1..NO_STEP_GRID, d = 0..NO_STEP_GRID.
+NO_STEP_GRID = 20
+#: The largest default T leaves at least this many decimated samples across the 10-90 % rise.
+POINTS_ACROSS_RISE = 10
+# step_features: the final PV is the median of the last 1/_FINAL_FRACTION_DIVISOR of the record;
+# a response counts when it exceeds _RESPONSE_BANDS noise bands; the rise runs from _RISE_FROM
+# to _RISE_TO of the change.
+_FINAL_FRACTION_DIVISOR = 20
+_RESPONSE_BANDS = 2.0
+_RISE_FROM, _RISE_TO = 0.1, 0.9
+# _batch_lstsq: a diagonal of R below this fraction of the largest makes the regression rank deficient.
+_RANK_RTOL = 1e-10
+
+
+def step_features(log) -> dict | None:
+    """Apparent dead time and 10-90 % rise time (samples) of the response to the first CV change.
+
+    The PV noise band is the larger of the PV's spread before the change and
+    half its resolution (smallest non-zero PV step; 0.5 °F for whole degrees).
+    The apparent dead time is the first sample after the change outside that
+    band; the rise runs from 10 % to 90 % of the change between the pre-change
+    median and the median of the last 5 % of the record.  ``None`` when there
+    is no CV change or no PV response beyond twice the band.
+    """
+    cv, pv = np.asarray(log.cv), np.asarray(log.pv)
+    changes = np.flatnonzero(np.diff(cv)) + 1
+    if changes.size == 0:
+        return None
+    j0 = int(changes[0])
+    pre = pv[:j0]
+    base = float(np.median(pre))
+    steps = np.abs(np.diff(pv))
+    steps = steps[steps > 0]
+    band = max(float(np.max(np.abs(pre - base))), 0.5 * float(steps.min()) if steps.size else 0.0)
+    final = float(np.median(pv[-max(1, pv.size // _FINAL_FRACTION_DIVISOR):]))
+    total = final - base
+    if abs(total) <= _RESPONSE_BANDS * band or abs(total) == 0.0:
+        return None
+    after = pv[j0:]
+    out = np.flatnonzero(np.abs(after - base) > band)
+    frac = (after - base) / total
+    i10, i90 = np.flatnonzero(frac >= _RISE_FROM), np.flatnonzero(frac >= _RISE_TO)
+    if out.size == 0 or i10.size == 0 or i90.size == 0:
+        return None
+    return {"change_index": j0, "band": band, "dead_time": int(out[0]),
+            "rise_10_90": int(i90[0] - i10[0]), "pv_change": total}
+
+
+def default_search_ranges(log) -> tuple[list, list, str]:
+    """The (T, d) grid :func:`search_arx` tries by default, and the rule in words.
+
+    * ``T = 1 .. rise/10``: at least ten decimated samples across the 10-90 %
+      rise, so the second-order model sees the S-shaped response;
+    * ``d = 0 .. apparent dead time``: a shift beyond the first visible PV
+      movement would ask the model to answer before it is driven (the fit's
+      fraction-of-a-step term and the decimation lag cover the rest);
+    * both clipped so every fit keeps ``MIN_REGRESSION_ROWS`` rows.
+
+    Without a usable step response (no CV change, no PV response) the grid is
+    ``T = 1 .. 20``, ``d = 0 .. 20``.
+    """
+    f = step_features(log)
+    if f is None:
+        T_max, d_max = NO_STEP_GRID, NO_STEP_GRID
+        rule = f"no clear step response: T = 1..{NO_STEP_GRID}, d = 0..{NO_STEP_GRID}"
+    else:
+        T_max = max(1, f["rise_10_90"] // POINTS_ACROSS_RISE)
+        d_max = f["dead_time"]
+        rule = (f"T = 1..rise/10 = {T_max} (10-90 % rise {f['rise_10_90']} samples), "
+                f"d = 0..apparent dead time = {d_max} samples")
+    span = MIN_REGRESSION_ROWS + 1
+    d_max = max(0, min(d_max, log.n - 1 - span))
+    T_max = max(1, min(T_max, (log.n - 1 - d_max) // span))
+    return list(range(1, T_max + 1)), list(range(0, d_max + 1)), rule
+
+
+@dataclass(frozen=True)
+class ArxCandidate:
+    """One (T, d) of the search: the worksheet's ISE and the comparable ``mse_1s``."""
+
+    T: int
+    d: int
+    ise: float
+    mse_1s: float
+    physical: bool
+    gain: float
+    tau1: float
+    tau2: float
+    dead_time: float
+    ambient: float
+    method: str = "lstsq"
+
+    def to_dict(self) -> dict:
+        return {"T": self.T, "d": self.d, "ise": self.ise, "mse_1s": self.mse_1s, "physical": self.physical,
+                "gain": self.gain, "tau1": self.tau1, "tau2": self.tau2, "dead_time": self.dead_time,
+                "ambient": self.ambient, "method": self.method}
+
+
+@dataclass(frozen=True, eq=False)
+class ArxSearch:
+    """Result of :func:`search_arx`.
+
+    Attributes
+    ----------
+    best : ArxResult
+        ``fit_arx`` at the (T, d) that minimises ``criterion``.
+    criterion : str
+        ``"mse_1s"``.
+    candidates : tuple of ArxCandidate
+        Every (T, d) tried, in (T, d) order; non-physical ones have NaN
+        ``mse_1s`` and are not ranked.
+    ise_minimiser : ArxCandidate
+        The candidate with the smallest worksheet ISE (shown to explain why
+        that ISE cannot rank different T).
+    rule : str
+        How the ranges were chosen.
+    """
+
+    best: ArxResult
+    criterion: str
+    candidates: tuple
+    ise_minimiser: ArxCandidate
+    rule: str
+
+    def ranked(self, count: int | None = None) -> list:
+        ok = [c for c in self.candidates if c.physical and np.isfinite(c.mse_1s)]
+        ok.sort(key=lambda c: c.mse_1s)
+        return ok if count is None else ok[:count]
+
+    def to_dict(self) -> dict:
+        out = self.best.to_dict()
+        out.update({"criterion": self.criterion, "rule": self.rule,
+                    "n_candidates": len(self.candidates),
+                    "n_physical": sum(c.physical for c in self.candidates),
+                    "ise_minimiser": self.ise_minimiser.to_dict(),
+                    "candidates": [c.to_dict() for c in self.candidates]})
+        return out
+
+    def summary(self, count: int = 10) -> str:
+        b, m = self.best, self.ise_minimiser
+        lines = [f"T/d search over {len(self.candidates)} candidates ({self.rule}), criterion {self.criterion}",
+                 f"{'T':>4} {'d':>4} {'mse_1s':>10} {'ISE':>10} {'gain':>8} {'tau1':>9} {'tau2':>8} {'dead':>7}"]
+        for c in self.ranked(count):
+            lines.append(f"{c.T:4d} {c.d:4d} {c.mse_1s:10.5f} {c.ise:10.5f} {c.gain:8.4f} "
+                         f"{c.tau1:9.3f} {c.tau2:8.3f} {c.dead_time:7.2f}")
+        lines.append(f"chosen: T = {b.T}, d = {b.d}, mse_1s = {b.mse_1s:.6f}")
+        lines.append(f"the worksheet's ISE would pick T = {m.T}, d = {m.d} (ISE {m.ise:.6f}) whose "
+                     + (f"mse_1s is {m.mse_1s:.6f}" if np.isfinite(m.mse_1s) else "model is not physical"))
+        return b.summary() + "\n" + "\n".join(lines)
+
+
+def _batch_lstsq(Phi, y):
+    r"""Least squares for a stack of problems (zero rows pad the shorter ones).
+
+    QR of the augmented matrix :math:`[\Phi\,|\,y]` (``mode="r"``: Q is never
+    formed): its R is :math:`[[R, Q^T y], [0, r]]`, so :math:`R\theta = Q^T y`
+    is solved with the triangle alone.  Columns are scaled to unit maximum first.
+    """
+    scale = np.max(np.abs(Phi), axis=1, keepdims=True)
+    scale[scale == 0] = 1.0
+    R = np.linalg.qr(np.concatenate([Phi / scale, y[..., None]], axis=2), mode="r")
+    Rt, qty = R[:, :5, :5], R[:, :5, 5]
+    diag = np.abs(np.diagonal(Rt, axis1=1, axis2=2))
+    ok = np.all(diag > _RANK_RTOL * np.max(diag, axis=1, keepdims=True), axis=1)
+    Rt = np.where(ok[:, None, None], Rt, np.eye(5))   # keep the batch solvable; flagged rank deficient
+    v = np.linalg.solve(Rt, qty[..., None])[..., 0]
+    return v / scale[:, 0, :], ok
+
+
+def _zoh_shape_array(p_fast, p_slow):
+    """Vectorised :func:`hotrod_nlp.ident.arx._zoh_shape` (distinct poles; a repeated pole is split
+    by REPEATED_RATE_RTOL relative)."""
+    a, b = -np.log(p_fast), -np.log(p_slow)
+    b = np.where(np.abs(b - a) <= REPEATED_RATE_RTOL * np.maximum(a, b), a * (1 - REPEATED_RATE_RTOL), b)
+    A = (b * (1 - p_fast) - a * (1 - p_slow)) / (b - a)
+    B = (a * p_fast * (1 - p_slow) - b * p_slow * (1 - p_fast)) / (b - a)
+    return B / (A + B)
+
+
+def _grid_regressions(cv, pv, T_values, d_values):
+    """theta, rank flags, T, d, number of decimated points for every feasible (T, d)."""
+    n = pv.size
+    span = MIN_REGRESSION_ROWS + 1
+    thetas, oks, Ts, ds_all, npts_all = [], [], [], [], []
+    for T in T_values:
+        ds = np.array([x for x in d_values if (n - 1 - x) // T >= span], dtype=int)
+        if ds.size == 0:
+            continue
+        npts = (n - 1 - ds) // T + 1
+        k = np.arange(npts.max())
+        PV = pv[np.minimum(k[None, :] * T + ds[:, None], n - 1)]
+        CV = cv[k * T]
+        valid = (np.arange(k.size - 2)[None, :] + 2) < npts[:, None]
+        Phi = np.empty((ds.size, k.size - 2, 5))
+        Phi[:, :, 0], Phi[:, :, 1] = PV[:, 1:-1], PV[:, :-2]
+        Phi[:, :, 2], Phi[:, :, 3], Phi[:, :, 4] = CV[1:-1], CV[:-2], 1.0
+        Phi *= valid[:, :, None]
+        theta, ok = _batch_lstsq(Phi, PV[:, 2:] * valid)
+        thetas.append(theta)
+        oks.append(ok)
+        Ts.append(np.full(ds.size, T))
+        ds_all.append(ds)
+        npts_all.append(npts)
+    if not thetas:
+        return None
+    return (np.concatenate(thetas), np.concatenate(oks), np.concatenate(Ts), np.concatenate(ds_all),
+            np.concatenate(npts_all))
+
+
+def _grid_free_run_ise(cv, pv, theta, Ts, ds, npts):
+    """The worksheet's ISE for every candidate at once.
+
+    Candidates are grouped in bands of similar record length (within a factor
+    of 2); each band runs one recursion vectorised over its candidates, so the
+    number of Python-level steps is about twice the longest record.
+    """
+    n = pv.size
+    ise = np.empty(npts.size)
+    order = np.argsort(-npts, kind="stable")
+    start = 0
+    while start < order.size:
+        longest = npts[order[start]]
+        stop = start + int(np.searchsorted(-npts[order[start:]], -(longest // 2), side="right"))
+        idx = order[start:stop]
+        T, d, m, th = Ts[idx], ds[idx], npts[idx], theta[idx]
+        k = np.arange(int(longest))[:, None]            # (points, candidates)
+        CV = cv[np.minimum(k * T[None, :], n - 1)]
+        PV = pv[np.minimum(k * T[None, :] + d[None, :], n - 1)]
+        a1, a2, b1, b2, c = th.T
+        drive = b1 * CV[1:-1] + b2 * CV[:-2] + c
+        est = PV.copy()
+        tmp = np.empty(idx.size)
+        with np.errstate(over="ignore", invalid="ignore"):
+            for j in range(int(longest) - 2):
+                row = est[j + 2]
+                np.multiply(a1, est[j + 1], out=row)
+                np.multiply(a2, est[j], out=tmp)
+                row += tmp
+                row += drive[j]
+            err = np.where(k < m[None, :], PV - est, 0.0)
+            ise[idx] = np.sum(err * err, axis=0) / m
+        start = stop
+    return ise
+
+
+def _grid_mse_1s(cv, pv, gain, tau1, tau2, dead, ambient, h):
+    """mse_1s of :func:`simulate_sopdt` for every physical candidate at once (exact ZOH sampling).
+
+    Each candidate is two first-order modes (partial fractions); the modes of all
+    candidates are one state vector stepped together.  The integer part of the
+    delay shifts the output, the fractional part is in the input weights.
+    """
+    n = pv.size
+    P = gain.size
+    tau2 = np.where(tau1 - tau2 <= REPEATED_POLE_SPLIT * tau1, tau1 * (1 - REPEATED_POLE_SPLIT), tau2)
+    steps = dead / h
+    m = np.floor(steps).astype(int)
+    phi = steps - m
+    p = np.concatenate([np.exp(-h / tau1), np.exp(-h / tau2)])
+    K = np.concatenate([gain * tau1 / (tau1 - tau2), -gain * tau2 / (tau1 - tau2)])
+    pf = p ** (1 - np.concatenate([phi, phi]))
+    g0, g1 = K * (1 - pf), K * (pf - p)           # weights of u[k-m] and u[k-m-1] in x[k+1]
+    du = cv - cv[0]
+    x = np.zeros(2 * P)
+    Z = np.zeros((n, P))                          # delay-free response, modes summed
+    g01 = g0 + g1
+    steady = None                                 # (value, g01 * value) while du is constant
+    prev = 0.0                                    # du before the record
+    for i in range(n - 1):
+        # x[i+1] = p x[i] + g0 du[i] + g1 du[i-1]  (delay-free; the shift comes below)
+        x *= p
+        cur = du[i]
+        if cur == prev:
+            if cur != 0.0:
+                if steady is None or steady[0] != cur:
+                    steady = (cur, g01 * cur)
+                x += steady[1]
+        else:
+            x += g0 * cur + g1 * prev
+        np.add(x[:P], x[P:], out=Z[i + 1])
+        prev = cur
+    base = ambient + gain * cv[0]
+    sse = np.empty(P)
+    for shift in np.unique(m):
+        cols = np.flatnonzero(m == shift)
+        model = np.broadcast_to(base[cols], (n, cols.size)).copy()
+        if shift < n:
+            model[shift:] += Z[: n - shift, cols]
+        e = pv[:, None] - model
+        sse[cols] = np.sum(e * e, axis=0)
+    return sse / n
+
+
+def search_arx(log, T_values=None, d_values=None, *, gain_sign: float = 1.0) -> ArxSearch:
+    """Search T and d: rank every ARX fit by ``mse_1s``, comparable across T.
+
+    Parameters
+    ----------
+    log : Log
+    T_values, d_values : iterable of int, optional
+        Grid to try; default :func:`default_search_ranges`.  Pairs that leave
+        fewer than ``MIN_REGRESSION_ROWS`` regression rows are skipped.
+    gain_sign : {+1, -1}
+        Expected sign of the static gain; other candidates are not physical.
+
+    Returns
+    -------
+    ArxSearch
+        When no least-squares candidate is physical, the ``CONSTRAINED_SEARCH_COUNT``
+        candidates with the smallest worksheet ISE are refitted by
+        :func:`hotrod_nlp.ident.arx.fit_arx_constrained` and ranked (``method="constrained"`` in the
+        table, said in ``rule``); :class:`FitError` when none of those is physical either.
+
+    Notes
+    -----
+    The regressions of one T are solved together (batched QR); the free-run
+    ISE and the whole-record simulation (the same exact ZOH sampling as
+    :func:`hotrod_nlp.ident.arx.simulate_sopdt`) run as one recursion vectorised over all
+    candidates, so the default grid on Hotrod.txt (897 candidates) takes a few
+    tens of milliseconds (measured in docs/arx.md).
+    """
+    require_excitation(log)
+    return search_arx_checked(log, T_values, d_values, gain_sign=gain_sign)
+
+
+def search_arx_checked(log, T_values=None, d_values=None, *, gain_sign: float = 1.0) -> ArxSearch:
+    """:func:`search_arx` on a log its caller has checked with ``require_excitation`` (the fit's start)."""
+    T_values, d_values, rule = _search_grid(log, T_values, d_values)
+    cv, pv = np.asarray(log.cv, dtype=float), np.asarray(log.pv, dtype=float)
+    n, h = pv.size, float(log.sample_period)
+    grid = _grid_regressions(cv, pv, T_values, d_values)
+    if grid is None:
+        raise OptionError(f"no (T, d) pair of the search leaves {MIN_REGRESSION_ROWS} regression rows in "
+                          f"{n} samples (fix: smaller T or d values)")
+    theta, ok, Ts, ds, npts = grid
+    ise = np.where(ok, _grid_free_run_ise(cv, pv, theta, Ts, ds, npts), np.nan)
+    physical, gain, tau1, tau2, dead, ambient, mse = _grid_continuous(cv, pv, h, grid, gain_sign)
+    candidates = tuple(ArxCandidate(*row) for row in zip(
+        Ts.tolist(), ds.tolist(), ise.tolist(), mse.tolist(), physical.tolist(), gain.tolist(),
+        tau1.tolist(), tau2.tolist(), dead.tolist(), ambient.tolist()))
+    finite = np.isfinite(mse)
+    by_ise = candidates[int(np.nanargmin(np.where(np.isfinite(ise), ise, np.inf)))]
+    if not finite.any():
+        candidates, refitted = _rank_constrained(log, candidates, ise, mse, Ts, ds, gain_sign)
+        finite = np.isfinite(mse)
+        if not finite.any():
+            raise FitError(f"none of the {Ts.size} (T, d) candidates gives a physical ARX model, not even "
+                           "constrained (fix: a log with a cleaner step)")
+        rule += (f"; no least-squares fit was physical: the constrained QP ranked the "
+                 f"{refitted} candidates of smallest ISE")
+    chosen = candidates[int(np.nanargmin(np.where(finite, mse, np.inf)))]
+    # every candidate's (T, d) fits the log (the grid keeps only those)
+    best = fit_arx_data(ArxData.at(log, chosen.T, chosen.d), gain_sign=gain_sign)
+    return ArxSearch(best=best, criterion="mse_1s", candidates=candidates, ise_minimiser=by_ise, rule=rule)
+
+
+def _search_grid(log, T_values, d_values) -> tuple:
+    """``(T_values, d_values, rule)``: the grid asked for (default :func:`default_search_ranges`),
+    sorted and checked; :class:`OptionError` for values that are not whole or out of range."""
+    default_T, default_d, rule = default_search_ranges(log)
+    if T_values is not None or d_values is not None:
+        rule = "given grid"
+    T_values = sorted({whole_samples(t, "--T") for t in (default_T if T_values is None else T_values)})
+    d_values = sorted({whole_samples(x, "--d") for x in (default_d if d_values is None else d_values)})
+    if not T_values or T_values[0] < 1:
+        raise OptionError("option --T: search values must be whole numbers >= 1")
+    if not d_values or d_values[0] < 0:
+        raise OptionError("option --d: search values must be whole numbers >= 0")
+    return T_values, d_values, rule
+
+
+def _grid_continuous(cv, pv, h, grid, gain_sign) -> tuple:
+    """``(physical, gain, tau1, tau2, dead_time, ambient, mse_1s)`` for every candidate of ``grid``
+    (NaN where not physical): the continuous-time equivalent of each fit and its mse_1s."""
+    theta, ok, Ts, ds, npts = grid
+    a1, a2, b1, b2, c = theta.T
+    disc = a1 * a1 + 4 * a2
+    root = np.sqrt(np.maximum(disc, 0.0))
+    p_lo, p_hi = 0.5 * (a1 - root), 0.5 * (a1 + root)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        gain = (b1 + b2) / (1 - a1 - a2)
+        physical = ok & (disc >= 0) & (p_lo > 0) & (p_hi < 1) & (gain * gain_sign > 0)
+    nan = np.full(Ts.size, np.nan)
+    tau1, tau2, dead, ambient, mse = nan.copy(), nan.copy(), nan.copy(), nan.copy(), nan.copy()
+    if physical.any():
+        P = physical
+        Tp = Ts[P]
+        tau2[P] = -Tp * h / np.log(p_lo[P])
+        tau1[P] = -Tp * h / np.log(p_hi[P])
+        ambient[P] = c[P] / (1 - a1[P] - a2[P])
+        # decimation lag of the CV changes inside each candidate's record (see arx._decimation_lag)
+        changes = np.flatnonzero(np.diff(cv)) + 1
+        w = np.abs(cv[changes] - cv[changes - 1])
+        inside = changes[None, :] <= ((npts[P] - 1) * Tp)[:, None]
+        wsum = (inside * w).sum(axis=1)
+        lag = (inside * w * ((-changes[None, :]) % Tp[:, None])).sum(axis=1) / np.where(wsum > 0, wsum, 1.0)
+        shape = b2[P] / (b1[P] + b2[P]) - _zoh_shape_array(p_lo[P], p_hi[P])
+        dead[P] = np.maximum(0.0, ds[P] + Tp * shape + lag) * h
+        mse[P] = _grid_mse_1s(cv, pv, gain[P], tau1[P], tau2[P], dead[P], ambient[P], h)
+    gain = np.where(physical, gain, np.nan)
+    return physical, gain, tau1, tau2, dead, ambient, mse
+
+
+def _rank_constrained(log, candidates, ise, mse, Ts, ds, gain_sign) -> tuple:
+    """No least-squares model is physical: fit the constrained QP for the candidates with the
+    smallest worksheet ISE (a QP costs ~0.1 s, so not for the whole grid) and rank those.
+
+    Fills ``mse`` in place; returns ``(candidates, number refitted)``.
+    """
+    order = np.argsort(np.where(np.isfinite(ise), ise, np.inf), kind="stable")[:CONSTRAINED_SEARCH_COUNT]
+    candidates = list(candidates)
+    for i in order:
+        # a grid candidate's (T, d) fits the log: no checks again
+        con = fit_arx_constrained_data(ArxData.at(log, int(Ts[i]), int(ds[i])), gain_sign=gain_sign)
+        if con.physical:
+            mse[i] = con.mse_1s
+            candidates[i] = ArxCandidate(int(Ts[i]), int(ds[i]), con.ise, con.mse_1s, True, con.gain,
+                                         con.tau[1], con.tau[0], con.dead_time, con.ambient, "constrained")
+    return tuple(candidates), order.size
