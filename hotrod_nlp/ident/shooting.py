@@ -118,6 +118,16 @@ START_ABOVE_BOUND = 1e-9
 #: this relative tolerance.
 STEADY_STATE_ITERATIONS = 50
 STEADY_STATE_TOLERANCE = 1e-12
+#: A time constant of a model without lags, and the scale of a time parameter starting at 0, in
+#: sample periods.
+DEFAULT_LAG_SAMPLES = 10
+#: Relative round-off allowance when the dead time is split into whole samples and a fraction.
+DELAY_ROUNDING = 1e-12
+#: A start smaller than this in magnitude does not scale its parameter (the unit's scale is used).
+SCALE_FLOOR = 1e-8
+#: Floors of the CV span and of the PV scale used in the scaling.
+CV_SPAN_FLOOR = 1e-9
+PV_SCALE_FLOOR = 1e-6
 #: IPOPT's wall-time limit per solve is WALL_TIME_BASE + WALL_TIME_PER_SAMPLE * n seconds: a badly
 #: posed extension must end with a status, never hang the caller.
 WALL_TIME_BASE = 60.0
@@ -626,7 +636,7 @@ class FitResult:
         prob = self.problem
         pvec = np.array([self.params[k] for k in self.model.parameter_names])
         h = self.sample_period
-        m = int(math.floor(self.params[DEAD_TIME] / h + 1e-12))
+        m = int(math.floor(self.params[DEAD_TIME] / h + DELAY_ROUNDING))
         phi = self.params[DEAD_TIME] / h - m
         if x0 is None:
             x0 = prob.steady_state(cv[0], pvec, self.x0)
@@ -687,9 +697,10 @@ def _default_scale(par, start, data: _Data, cv_span):
     """Scale of a decision variable: the parameter's own, else its start, else one by its unit."""
     if par.scale:
         return float(par.scale)
-    if abs(start) > 1e-8:
+    if abs(start) > SCALE_FLOOR:
         return abs(start)
-    by_unit = {"pv": data.x_scale, "pv/cv": data.x_scale / max(cv_span, 1e-9), "time": 10 * data.h}
+    by_unit = {"pv": data.x_scale, "pv/cv": data.x_scale / max(cv_span, CV_SPAN_FLOOR),
+               "time": DEFAULT_LAG_SAMPLES * data.h}
     return by_unit.get(par.unit, 1.0)
 
 
@@ -703,7 +714,7 @@ def _prepare(log, weights) -> _Data:
     if weight.shape != (n,) or np.any(weight < 0) or not np.any(weight > 0):
         raise OptionError("weights must be one non-negative number per sample, not all zero")
     x_offset = float(np.mean(pv))
-    x_scale = float(max(np.ptp(pv) / 2, np.std(pv), 1e-6))
+    x_scale = float(max(np.ptp(pv) / 2, np.std(pv), PV_SCALE_FLOOR))
     return _Data(time_, cv, pv, weight, h, time_[:-1] - time_[0], x_offset, x_scale, 1.0)
 
 
@@ -723,9 +734,11 @@ def _arx_start(log, model: Model) -> dict:
         # no physical ARX model on any (T, d): a crude start from the record itself
         start = _crude_start(log)
     if "tau3" in model.parameter_names and "tau3" not in start:
+        # a third lag starts as a quarter of the ARX's faster lag, which keeps the other three quarters
         start["tau3"] = start["tau2"] / 4
         start["tau2"] = start["tau2"] * 0.75
     if model.name == "fopdt":
+        # one lag for both: their sum (the mean lag of the response)
         start["tau1"] = start["tau1"] + start.get("tau2", 0.0)
     return start
 
@@ -957,7 +970,7 @@ def fit(log, model: Model = SOPDT, *, start: Mapping[str, float] | None = None, 
     if start is None:
         start = warm.params if warm is not None else _arx_start(log, model)
     values = model.start_values(start)
-    lags = [values[k] for k in model.lag_names] or [10 * h]
+    lags = [values[k] for k in model.lag_names] or [DEFAULT_LAG_SAMPLES * h]
     if substeps is None:
         substeps = substeps_for(lags, h)
     data = replace(data, ic_scale=float(max(lags)))
