@@ -213,7 +213,7 @@ def test_problem_cache_is_bounded_and_clearable():
 def test_warning_registry():
     from hotrod_nlp.ident import fit_warnings
 
-    ids = [w.id for w in fit_warnings.REGISTRY]
+    ids = [w.id for w in fit_warnings.WARNINGS]
     assert len(ids) == len(set(ids)) and ids[0] == "not_converged"
     assert fit_warnings.severity("not_converged") == "error"
     assert {fit_warnings.severity(i) for i in ids[1:]} == {"warning"}

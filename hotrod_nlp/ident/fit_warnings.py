@@ -2,7 +2,7 @@
 
 A warning is a :class:`FitWarning`: its id (the JSON ``warnings[].id``), its severity, the
 condition under which it is raised and its text.  :func:`fit_warnings` walks
-:data:`REGISTRY` in order and asks each declaration for its occurrences in the
+:data:`WARNINGS` in order and asks each declaration for its occurrences in the
 :class:`FitFacts` of a finished fit (most warnings occur once or not at all;
 ``param_at_bound`` once per parameter at a bound, ``high_correlation`` once per
 correlated pair).  The order of the registry is the order of the reported list, so the
@@ -23,7 +23,7 @@ import numpy as np
 from hotrod_nlp.ident.models import DEAD_TIME, Model
 
 __all__ = [
-    "FitFacts", "FitWarning", "REGISTRY", "fit_warnings", "severity",
+    "FitFacts", "FitWarning", "WARNINGS", "fit_warnings", "severity",
     "TAU_EQUAL_RTOL", "HIGH_CORRELATION", "SETTLE_FACTOR", "PHI_AT_BOUND", "SINGULAR_CONDITION",
     "SIGNIFICANT_STDERRS", "CV_CHANGE_TOLERANCE",
 ]
@@ -185,7 +185,7 @@ def _high_correlation(f: FitFacts):
 
 
 #: Every warning of the fit, in the order they are reported.
-REGISTRY: tuple = (
+WARNINGS: tuple = (
     FitWarning("not_converged", _not_converged,
                "IPOPT did not converge ({status}); these numbers are NOT a fit", severity=_ERROR),
     FitWarning("not_identifiable", _not_identifiable,
@@ -210,12 +210,12 @@ REGISTRY: tuple = (
                "{a} and {b} are correlated {corr:+.3f}: the data trade one against the other"),
 )
 
-_SEVERITY = {w.id: w.severity for w in REGISTRY}
+_SEVERITY = {w.id: w.severity for w in WARNINGS}
 
 
 def fit_warnings(facts: FitFacts) -> tuple:
-    """``(id, text)`` of every warning of :data:`REGISTRY` that ``facts`` raise, in registry order."""
-    return tuple(raised for warning in REGISTRY for raised in warning.raised(facts))
+    """``(id, text)`` of every warning of :data:`WARNINGS` that ``facts`` raise, in registry order."""
+    return tuple(raised for warning in WARNINGS for raised in warning.raised(facts))
 
 
 def severity(warning_id: str) -> str:

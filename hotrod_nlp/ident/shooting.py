@@ -566,7 +566,7 @@ class FitResult:
         The record.
     solver : SolverInfo
     warnings : tuple of (id, text)
-        In the order of :data:`hotrod_nlp.ident.fit_warnings.REGISTRY`.
+        In the order of :data:`hotrod_nlp.ident.fit_warnings.WARNINGS`.
     hold, ic : str
         The options used.
     sample_period : float
