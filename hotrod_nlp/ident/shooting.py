@@ -91,7 +91,9 @@ __all__ = [
     "FRACTION_START_MARGIN",
 ]
 
+#: The CV between samples: zero-order hold (as a PLC output) or linear interpolation (``fit(hold=...)``).
 HOLDS = ("zoh", "linear")
+#: The initial state: steady at the first CV, estimated, or every state at the first PV (``fit(ic=...)``).
 INITIAL_CONDITIONS = ("steady", "free", "rest")
 
 #: IPOPT iteration limit per solve (``fit(max_iter=...)``).
