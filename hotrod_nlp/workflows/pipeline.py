@@ -143,7 +143,7 @@ def analyse(log, *, model=None, seed=True, diagnose=True, tune=True, setpoint=No
     seed, diagnose, tune : bool
         Run the seed worksheet method, the diagnosis, the tuning.
     setpoint, start_pv : float, optional
-        The tuning's setpoint step (default :func:`hotrod_nlp.tuning.tune.default_targets`).
+        The tuning's setpoint step (default :func:`hotrod_nlp.tuning.scenario.default_targets`).
     cv_limits : (float, float)
         CV clamp of the tuning, %.
     update : float
