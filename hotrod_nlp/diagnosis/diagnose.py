@@ -182,12 +182,13 @@ class Diagnosis:
         }
 
     def summary(self) -> str:
-        lines = [f"diagnosis: cause = {self.cause}"]
+        lines = [f"diagnosis: cause = {self.cause}"
+                 + (f" ({get(self.cause).explanation})" if self.cause in cause_ids() else "")]
         b = self.baseline
         lines.append(f"  baseline {b['model']}: MSE {b['mse']:.4g}, validation MSE {_fmt(b.get('validation_mse'))}, "
                      f"noise floor {self.noise_floor.get('floor', float('nan')):.4g}")
         lines.append("  findings:")
-        lines += [f"    {f.summary()}" for f in self.findings]
+        lines += [f"    {f.summary()}" + _points_to(f) for f in self.findings]
         lines.append("  candidates (fitted):")
         lines += [f"    {c.summary()}" for c in self.candidates]
         g = self.gain
@@ -204,6 +205,14 @@ class Diagnosis:
 
 def _fmt(x):
     return "n/a" if x is None or not np.isfinite(x) else f"{x:.4g}"
+
+
+def _points_to(finding) -> str:
+    """`` -> points to: <causes>`` for a failed residual test that is in some cause's signature."""
+    if finding.verdict != "fail":
+        return ""
+    suspects = [c for c in cause_ids() if finding.test in get(c).signature]
+    return f"  -> points to: {', '.join(suspects)}" if suspects else ""
 
 
 def _aic(mse, n, k):
@@ -434,7 +443,9 @@ def _explain(verdict: _Verdict, base: _Baseline, val_b, units) -> str:
         parts.append(f"The data cannot tell {cause if cause != 'none' else winner.cause} apart from "
                      f"{', '.join(indist)}.")
     if verdict.single_step:
+        # what a step cannot show: every registered cause that only reversals reveal
+        reversal_only = " or ".join(c.replace("_", " ") for c in cause_ids() if get(c).needs_reversals)
         parts.append("A single step shows one gain and one transient: it cannot separate an actuator curve from "
-                     "a temperature-dependent loss or saturation, nor show backlash or asymmetric dynamics "
-                     "(no reversals).")
+                     "a temperature-dependent loss or saturation"
+                     + (f", nor show {reversal_only} (no reversals)." if reversal_only else "."))
     return " ".join(parts)

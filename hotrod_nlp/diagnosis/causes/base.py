@@ -7,7 +7,9 @@ A :class:`Cause` holds everything about one physical cause of model error:
 - the effect parameter, its *null* value (the effect absent, so the extension starts at the
   baseline fit) and the trial magnitudes of the cheap ranking;
 - its residual signature: the residual tests whose failure points to it;
-- the text that explains it, the experiment that separates it from the others, its report label.
+- the text that explains it and the experiment that separates it from the others.
+
+Reports and the CLI label a cause by its id.
 
 Effects on the measured CV alone (``cv_transform``, e.g. backlash) are not written into a
 right-hand side: the transform is applied exactly to the CV data and an outer bounded 1-D
@@ -24,7 +26,7 @@ from __future__ import annotations
 
 import contextlib
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Callable, Iterator
 
 import numpy as np
@@ -91,8 +93,6 @@ class Cause:
         A static gain curve: a single step shows one gain, so one step cannot tell it from the others.
     needs_reversals : bool
         Only CV reversals show the effect (a record without them cannot test it).
-    label : str
-        Short label for reports (default the id).
     """
 
     id: str
@@ -107,8 +107,6 @@ class Cause:
     cv_transform: Callable[[np.ndarray, float], np.ndarray] | None = None
     static_curve: bool = False
     needs_reversals: bool = False
-    label: str = ""
-    metadata: dict = field(default_factory=dict)
 
     @property
     def effect_name(self) -> str:
