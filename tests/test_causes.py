@@ -19,6 +19,7 @@ from hotrod_nlp.diagnosis import causes
 from hotrod_nlp.diagnosis.causes import Cause, registered
 from hotrod_nlp.diagnosis.causes.heater_sensor import heater_sensor_extension, lag
 from hotrod_nlp.diagnosis.diagnose import diagnose
+from hotrod_nlp.diagnosis.residuals import residual_tests
 from hotrod_nlp.ident.models import Parameter
 from hotrod_nlp.io import log_from_arrays
 from problems.plant import VirtualHotRod, simulate_plant, staircase
@@ -88,3 +89,10 @@ def test_the_cli_accepts_a_registered_cause(tmp_path, capsys):
     out = json.loads(capsys.readouterr().out)
     assert status == 0
     assert out["cause"] == "sensor_curve" and [c["cause"] for c in out["candidates"]] == ["sensor_curve"]
+
+
+def test_signatures_name_registered_residual_tests():
+    # a signature names residual tests by id; a misspelt or removed test would silently point nowhere
+    tests = {t.id for t in residual_tests()}
+    for cause_id in causes.cause_ids():
+        assert causes.get(cause_id).signature and set(causes.get(cause_id).signature) <= tests, cause_id
