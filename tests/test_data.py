@@ -12,6 +12,8 @@ from hypothesis import strategies as st
 from hotrod_nlp.io import (JITTER_TOLERANCE, Log, log_from_arrays, read_log, read_log_segments, read_long_log,
                            require_excitation, require_rows)
 from hotrod_nlp.errors import LogError
+from hotrod_nlp.io.quoting import QUOTE_LIMIT, quote
+from hotrod_nlp.io.readers import PROGRESS_MIN_BYTES
 
 # A small reference record with fractional values; every format below encodes exactly these numbers.
 T = np.arange(8.0)
@@ -156,6 +158,64 @@ def test_iso_datetime_column(tmp_path):
     log = read_log(_file(tmp_path, "a.csv", "timestamp,CV,PV\n" + "\n".join(_rows(time=stamps))))
     _same(log)
     assert any("2004-09-22 20:37:51.250" in n for n in log.notes)
+
+
+@pytest.mark.parametrize("offset, shift_h", [("+02:00", 2), ("-05:00", -5), ("+0530", 5.5)])
+def test_iso_utc_offsets_are_converted_to_utc(tmp_path, offset, shift_h):
+    # Truth: a stamp with offset +h is h hours ahead of UTC; the same instants written in Z (UTC) give
+    # the same time axis, values and origin
+    base = np.datetime64("2004-09-22T20:37:51")
+    local = [str(base + np.timedelta64(int(i * 1000 + shift_h * 3_600_000), "ms")) + offset for i in range(8)]
+    utc = [str(base + np.timedelta64(i, "s")) + "Z" for i in range(8)]
+    log = read_log(_file(tmp_path, "a.csv", "timestamp,CV,PV\n" + "\n".join(_rows(time=local))))
+    _same(log)
+    assert any(f"UTC offsets ({offset}) converted to UTC" in n for n in log.notes), log.notes
+    assert any("t = 0 at 2004-09-22 20:37:51.000 UTC" in n for n in log.notes), log.notes
+    reference = read_log(_file(tmp_path, "z.csv", "timestamp,CV,PV\n" + "\n".join(_rows(time=utc))))
+    np.testing.assert_array_equal(log.time, reference.time)
+
+
+def test_one_quoted_field_header_over_tabs(tmp_path):
+    # Truth: the names in the quoted header, in order, over the reference rows (hand-edited Hot Rod export)
+    log = read_log(_file(tmp_path, "a.txt", '"time CO   PV"\r\n' + "\r\n".join(_rows("\t")) + "\r\n"))
+    _same(log)
+    assert log.names == ("time", "CO", "PV")
+    assert any("one quoted field" in n for n in log.notes)
+
+
+def test_one_quoted_field_header_with_the_wrong_count_is_refused(tmp_path):
+    # two names over three columns: not split, the header stays one column named 'time CO' (as before
+    # issue 15), which is refused as time and CV at once
+    with pytest.raises(LogError, match="line 1: the same column 'time CO' was chosen as time and CV"):
+        read_log(_file(tmp_path, "a.txt", '"time CO"\n' + "\n".join(_rows("\t")) + "\n"))
+
+
+def test_quote_caps_and_escapes():
+    # Truth: the rules of hotrod_nlp.io.quoting (QUOTE_LIMIT characters as written, Python escapes)
+    assert quote("Bad Input") == "'Bad Input'"
+    assert quote("a\x00b\tc") == "'a\\x00b\\tc'"
+    assert quote("°F") == "'°F'" and quote("°F", ascii_only=True) == "'\\xb0F'"
+    assert quote("it's") == "'it\\'s'"
+    long = quote("y" * 1000)
+    assert long == "'" + "y" * QUOTE_LIMIT + "...' (1000 characters)"
+    escaped = quote("\x01" * 100)                      # 4 characters per escape: 20 of them fit
+    assert escaped == "'" + "\\x01" * (QUOTE_LIMIT // 4) + "...' (100 characters)"
+
+
+def test_progress_lines_for_a_large_file(tmp_path):
+    # Truth: PROGRESS_MIN_BYTES; a file below it is silent, one above it reports each stage with the path
+    small = _file(tmp_path, "small.csv", "time,CO,PV\n" + "\n".join(_rows()) + "\n")
+    heard = []
+    read_log(small, progress=heard.append)
+    assert heard == []
+    n = PROGRESS_MIN_BYTES // 12 + 1                      # rows of at least 12 bytes
+    big = tmp_path / "big.csv"
+    big.write_text("time,CO,PV\n" + "".join(f"{i},{10 + 70 * (i > 100)},{114.0 + (i % 7):.2f}\n" for i in range(n)))
+    log = read_log(big, progress=heard.append)
+    assert log.n == n
+    assert [m.split(": ", 1)[1].rsplit(" (", 1)[0] for m in heard] == [
+        f"reading {big.stat().st_size / 2 ** 20:.0f} MB", f"{n} rows split into cells", f"{n} samples read"]
+    assert all(m.startswith(str(big)) for m in heard)
 
 
 def test_separate_date_and_time_columns(tmp_path):

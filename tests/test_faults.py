@@ -11,14 +11,30 @@ stderr, without a traceback.
 from __future__ import annotations
 
 import importlib.util
+import os
+import re
+import threading
+from pathlib import Path
 
 import numpy as np
 import pytest
 
-from hotrod_nlp.io import read_log, read_long_log
+from hotrod_nlp.cli import main
 from hotrod_nlp.errors import LogError
+from hotrod_nlp.io import read_log, read_long_log
+from hotrod_nlp.io.quoting import QUOTE_LIMIT
+
+RELIABILITY_DOC = Path(__file__).resolve().parents[1] / "docs" / "reliability.md"
+LOADER_HEADING = "### Loader (tests/test_faults.py"
 
 GOOD = "time,CO,PV\n0,10,114\n1,10,114\n2,80,115\n3,80,117\n"
+#: A 5 MB cell (issue 15: such a line was quoted whole).
+LONG_CELL = 5_000_000
+LONG_CELL_LOG = "time,CO,PV\n0,10,114\n1," + "x" * LONG_CELL + ",114\n2,80,115\n"
+#: A file that is not a log (the start of /etc/passwd): none of its words may appear in a message.
+PASSWD = ("root:x:0:0:root:/root:/bin/bash\ndaemon:x:1:1:daemon:/usr/sbin:/usr/sbin/nologin\n"
+          "bin:x:2:2:bin:/bin:/usr/sbin/nologin\n")
+PASSWD_WORDS = ("root", "daemon", "nologin", "/bin")
 
 # (case id, file content, read_log options, message fragments, line, column)
 REFUSED = [
@@ -73,6 +89,19 @@ REFUSED = [
     ("bad_time_unit", GOOD, {"time_unit": "fortnights"}, ["time_unit 'fortnights'"], None, None),
     ("jitter_beyond_tolerance", "time,CO,PV\n0,10,114\n1.3,10,114\n2,80,115\n3,80,116\n", {},
      ["non-uniform sampling"], 3, "time"),
+    # issue 15: a 5 MB cell is quoted as its first characters and its length, never whole
+    ("long_cell_capped", LONG_CELL_LOG, {}, ["non-numeric value 'xxxx", f"...' ({LONG_CELL} characters)"], 3, "CO"),
+    # issue 15: bytes that are not UTF-8 (read as Latin-1) and control characters are quoted escaped
+    ("binary_cell_escaped", b"time,CO,PV\n0,10,114\n1,\x1b[2J\x81\xfe,114\n2,80,115\n", {},
+     ["non-numeric value '\\x1b[2J\\x81\\xfe'"], 3, "CO"),
+    # issue 15: a file that is not a log at all: what was expected, nothing quoted (checked below)
+    ("not_a_log", PASSWD, {}, ["this is not a trend log", "'time,CV,PV'"], 1, None),
+    ("utc_offset_mixed_with_none", "time,CV,PV\n2024-01-01T00:00:00+02:00,10,1\n2024-01-01T00:00:01,10,1\n", {},
+     ["mixes stamps with a UTC offset and stamps without one"], 3, "time"),
+    ("utc_offset_out_of_range", "time,CV,PV\n2024-01-01T00:00:00+15:00,10,1\n2024-01-01T00:00:01+15:00,10,1\n", {},
+     ["beyond +-14 h"], 2, "time"),
+    ("resample_too_few_valid", "time,CO,PV\n0,10,Bad Input\n1,10,Bad Input\n2,80,114\n",
+     {"resample": 1.0, "mask_bad_cells": True}, ["too few valid samples to resample", "1 PV"], None, None),
 ]
 
 # (case id, file content, options, note fragment, expected (time, cv, pv))
@@ -94,7 +123,17 @@ REPAIRED = [
      (None, [10, 10, 80, 80], [114, 114, 115, 116])),
     ("blank_lines_inside", "time,CO,PV\n0,10,114\n\n1,10,114\n2,80,115\n", {}, "blank line",
      ([0, 1, 2], [10, 10, 80], [114, 114, 115])),
+    # issue 15: the summer-time change of 2024-03-31 in Central Europe: 01:59:59+01:00 is 00:59:59 UTC and
+    # 03:00:00+02:00 is 01:00:00 UTC, one second later
+    ("utc_offsets_converted", "time,CV,PV\n2024-03-31T01:59:58+01:00,10,1\n2024-03-31T01:59:59+01:00,10,1\n"
+                              "2024-03-31T03:00:00+02:00,80,2\n2024-03-31T03:00:01+02:00,80,3\n", {},
+     "converted to UTC", ([0, 1, 2, 3], [10, 10, 80, 80], [1, 1, 2, 3])),
+    # issue 15: a hand-edited export whose header is one quoted field over tab-separated rows
+    ("one_field_header_split", '"time CO   PV"\n0\t10\t114\n1\t10\t114\n2\t80\t115\n', {}, "one quoted field",
+     ([0, 1, 2], [10, 10, 80], [114, 114, 115])),
 ]
+#: Repaired cases the loader accepts without any option (saying so in the notes).
+ACCEPTED_BY_DEFAULT = ("jitter_accepted", "blank_lines_inside", "utc_offsets_converted", "one_field_header_split")
 
 
 def _write(tmp_path, name, content):
@@ -106,10 +145,22 @@ def _write(tmp_path, name, content):
     return path
 
 
-def test_catalogue_size():
-    # issue 7 target: at least 25 distinct bad-input cases, each with its asserted behaviour
-    assert len(REFUSED) + len(REPAIRED) >= 25
-    assert len({case[0] for case in REFUSED + REPAIRED}) == len(REFUSED) + len(REPAIRED)
+def _documented_loader_cases():
+    """The case ids of the loader table of docs/reliability.md's fault catalogue (its first column)."""
+    text = RELIABILITY_DOC.read_text(encoding="utf-8")
+    section = text.split(LOADER_HEADING, 1)[1].split("\n### ", 1)[0]
+    return [m.group(1) for m in re.finditer(r"^\| `([a-z0-9_]+)` \|", section, flags=re.MULTILINE)]
+
+
+def test_catalogue_matches_the_documented_fault_catalogue():
+    # Truth: docs/reliability.md's loader table, written for users.  Every case tested here is a row
+    # there and every row there is a case tested here (each id once): a case added to one and not the
+    # other, or a row renamed, fails.
+    documented = _documented_loader_cases()
+    tested = [case[0] for case in REFUSED + REPAIRED + LONG_REFUSED] + CLI_ONLY_CASES
+    assert len(set(tested)) == len(tested), "case ids are unique"
+    assert len(set(documented)) == len(documented), "each documented case once"
+    assert sorted(documented) == sorted(tested)
 
 
 @pytest.mark.parametrize("name, content, options, fragments, line, column", REFUSED, ids=[c[0] for c in REFUSED])
@@ -143,7 +194,7 @@ def test_repaired_with_note(tmp_path, name, content, options, note, expected):
 def test_repairs_are_refused_without_the_option(tmp_path):
     # the repaired cases other than jitter and blank lines are refusals by default: never silent
     for name, content, options, _, _ in REPAIRED:
-        if name in ("jitter_accepted", "blank_lines_inside"):
+        if name in ACCEPTED_BY_DEFAULT:
             continue
         path = _write(tmp_path, name, content)
         with pytest.raises(LogError):
@@ -186,8 +237,6 @@ def test_cli_one_line_exit_2(tmp_path, capsys, name, content, options, fragments
     command = _cli_command()
     if command is None:
         pytest.skip("no CLI command that loads a log exists yet")
-    from hotrod_nlp.cli import main
-
     path = _write(tmp_path, name, content)
     status = main([command, str(path), "--quiet"])
     captured = capsys.readouterr()
@@ -197,3 +246,95 @@ def test_cli_one_line_exit_2(tmp_path, capsys, name, content, options, fragments
     assert "Traceback" not in captured.err
     assert fragments[0] in lines[0]
     assert captured.out == ""
+
+
+# ----------------------------------------------------------------------------- issue 15: hostile inputs
+
+
+#: The catalogue cases that have a test of their own below (not a row of the lists above).
+CLI_ONLY_CASES = ["fifo_as_log", "not_a_log_in_batch"]
+
+
+def _one_line_refusal(capsys, argv, path, fragments, line):
+    """Run the CLI; assert status 2, one stderr line naming the file, the line and the fix, nothing on stdout."""
+    status = main(argv)
+    captured = capsys.readouterr()
+    assert status == 2                      # docs/reliability.md: user errors exit 2
+    assert "Traceback" not in captured.err
+    lines = captured.err.strip().splitlines()
+    assert len(lines) == 1, captured.err
+    assert str(path) in lines[0]
+    if line is not None:
+        assert f"line {line}:" in lines[0] or f"line {line}," in lines[0]
+    assert "(fix: " in lines[0]
+    for fragment in fragments:
+        assert fragment in lines[0]
+    assert captured.out == ""               # no result printed as a success
+    return lines[0]
+
+
+def test_cli_quotes_at_most_the_cap(tmp_path, capsys):
+    # Truth: the 5 MB cell of LONG_CELL_LOG; the message quotes QUOTE_LIMIT characters of it and its length,
+    # and is otherwise the message of the same file with a one-character cell
+    path = _write(tmp_path, "long_cell", LONG_CELL_LOG)
+    line = _one_line_refusal(capsys, [_cli_command(), str(path), "--quiet"], path,
+                             [f"({LONG_CELL} characters)"], 3)
+    quoted = re.search(r"non-numeric value '(x*)\.\.\.' ", line).group(1)
+    assert len(quoted) == QUOTE_LIMIT                       # the cap, exactly: the cell is all 'x'
+    short = _write(tmp_path, "long_cell", LONG_CELL_LOG.replace("x" * LONG_CELL, "x"))
+    short_line = _one_line_refusal(capsys, [_cli_command(), str(short), "--quiet"], short, [], 3)
+    assert line == short_line.replace("'x'", f"'{quoted}...' ({LONG_CELL} characters)")
+
+
+def test_cli_escapes_binary_content(tmp_path, capsys):
+    # Truth: the cell holds ESC, 0x81 and 0xfe, which are not UTF-8: printable ASCII escapes only
+    path = _write(tmp_path, "binary_cell", b"time,CO,PV\n0,10,114\n1,\x1b[2J\x81\xfe,114\n2,80,115\n")
+    line = _one_line_refusal(capsys, [_cli_command(), str(path), "--quiet"], path, ["\\x1b[2J\\x81\\xfe"], 3)
+    assert line.isascii() and line.isprintable()
+
+
+def test_cli_not_a_log_quotes_nothing(tmp_path, capsys):
+    # Truth: PASSWD has no time/CV/PV name and no number; not a word of it may be echoed
+    path = _write(tmp_path, "passwd", PASSWD)
+    line = _one_line_refusal(capsys, [_cli_command(), str(path), "--quiet"], path, ["this is not a trend log"], 1)
+    message = line.split(str(path), 1)[1]
+    for word in PASSWD_WORDS:
+        assert word not in message
+
+
+def test_cli_fifo_refused_at_once(tmp_path, capsys):
+    # Truth: a named pipe without a writer; opening it would block forever (issue 15)
+    path = tmp_path / "pipe.csv"
+    os.mkfifo(path)
+    outcome = {}
+    worker = threading.Thread(target=lambda: outcome.update(status=main([_cli_command(), str(path), "--quiet"])),
+                              daemon=True)
+    worker.start()
+    worker.join(FIFO_TIMEOUT)
+    assert not worker.is_alive(), "the loader blocked on the FIFO"
+    captured = capsys.readouterr()
+    assert outcome["status"] == 2 and "Traceback" not in captured.err and captured.out == ""
+    lines = captured.err.strip().splitlines()
+    assert len(lines) == 1 and str(path) in lines[0] and "named pipe (FIFO)" in lines[0] and "(fix: " in lines[0]
+
+
+#: Seconds the FIFO refusal may take (it is a stat call; blocking would be forever).
+FIFO_TIMEOUT = 20.0
+
+
+def test_cli_batch_does_not_echo_a_file_that_is_not_a_log(tmp_path, capsys):
+    # Truth: the manifest's only loop points at PASSWD; the batch fails that loop (exit 1, docs/batch.md)
+    # and neither its summary nor any file it writes holds a word of PASSWD
+    (tmp_path / "passwd").write_text(PASSWD, encoding="utf-8")
+    manifest = tmp_path / "plant.toml"
+    manifest.write_text('[[loop]]\nid = "L1"\nlog = "passwd"\n', encoding="utf-8")
+    out = tmp_path / "out"
+    status = main(["batch", str(manifest), "-o", str(out), "--workers", "0", "--no-diagnose", "--quiet"])
+    captured = capsys.readouterr()
+    assert status == 1                      # docs/batch.md: 1 when a loop failed
+    assert "Traceback" not in captured.err
+    written = [p.read_text(encoding="utf-8", errors="replace") for p in out.rglob("*") if p.is_file()]
+    assert any("this is not a trend log" in text for text in written), "the loop's error is recorded"
+    for text in [captured.out, captured.err] + written:
+        for word in PASSWD_WORDS:
+            assert word not in text.replace(str(tmp_path), "")

@@ -35,15 +35,15 @@ def bad_cell(table: Table, number, j, cell, *, can_mask) -> LogError:
     if cell == "":
         what, fix = "blank cell", "fill in the value or delete the row" + mask_hint
     elif low in MISSING_TEXT:
-        what, fix = f"missing value {cell!r}", "fill in the value or delete the row" + mask_hint
+        what, fix = f"missing value {table.quote(cell)}", "fill in the value or delete the row" + mask_hint
     elif low.lstrip("+-") in _INFINITY:
-        what, fix = f"infinite value {cell!r}", "replace it with a number or delete the row" + mask_hint
+        what, fix = f"infinite value {table.quote(cell)}", "replace it with a number or delete the row" + mask_hint
     elif low in STATUS_TEXT:
-        what, fix = f"status text {cell!r} instead of a number", "delete the row" + mask_hint
+        what, fix = f"status text {table.quote(cell)} instead of a number", "delete the row" + mask_hint
     elif table.decimal == "." and DECIMAL_COMMA.fullmatch(cell):
-        what, fix = f"decimal comma in {cell!r}", "pass decimal=',' (and use ';' or tab between columns)"
+        what, fix = f"decimal comma in {table.quote(cell)}", "pass decimal=',' (and use ';' or tab between columns)"
     else:
-        what, fix = f"non-numeric value {cell!r}", "correct the cell or delete the row" + mask_hint
+        what, fix = f"non-numeric value {table.quote(cell)}", "correct the cell or delete the row" + mask_hint
     return LogError(what, path=table.path, line=number, column=name, fix=fix)
 
 
@@ -81,7 +81,7 @@ def numbers(table: Table, j, *, can_mask, mask):
         if np.all(np.isfinite(values)):
             return values, None
         i = int(np.flatnonzero(~np.isfinite(values))[0])
-        raise LogError(f"number {table.rows[i][1][j]!r} is out of the floating-point range", path=table.path,
+        raise LogError(f"number {table.quote(table.rows[i][1][j])} is out of the floating-point range", path=table.path,
                        line=table.rows[i][0], column=colname(table.header, j), fix="correct the cell")
     values = np.empty(len(cells))
     bad = np.zeros(len(cells), dtype=bool)

@@ -14,6 +14,7 @@ import re
 import numpy as np
 
 from hotrod_nlp.errors import LogError
+from hotrod_nlp.io.quoting import quote, shorten
 from hotrod_nlp.io.table import Table, colname
 from hotrod_nlp.io.units import is_time_unit, seconds_per
 
@@ -62,16 +63,17 @@ def time_unit_in_name(name):
     return None
 
 
-def _find_alias(header, candidates, aliases, role, path, line):
+def _find_alias(table, candidates, aliases, role):
     """Index of the one column among ``candidates`` whose name is an alias of ``role``, or None."""
+    header, path, line = table.header, table.path, table.header_line
     bases = {j: split_unit(header[j])[0].lower() for j in candidates}
     exact = [j for j in candidates if bases[j] in aliases]
     found = exact or [j for j in candidates
                       if (tok := name_tokens(bases[j])) and (tok[0] in aliases or tok[-1] in aliases)]
     if len(found) > 1:
-        listed = ", ".join(repr(header[j]) for j in found)
+        listed = ", ".join(table.quote(header[j]) for j in found)
         raise LogError(f"ambiguous {role} column: {listed} all look like the {role}", path=path, line=line,
-                       column=header[found[0]],
+                       column=colname(header, found[0]),
                        fix=f"choose one with {role.lower()}=NAME or a 0-based index (--{role.lower()} COL)")
     return found[0] if found else None
 
@@ -84,33 +86,36 @@ def _by_index(j, role, ncols, names, path, line):
     return j
 
 
-def _by_name(header, spec, role, names, path, line):
+def _by_name(table, spec, role, names):
+    header, path, line = table.header, table.path, table.header_line
     flag = f"--{role.lower()}"
     key = spec.strip().strip('"').strip().lower()
     found = [j for j, h in enumerate(header) if h.lower() == key]
     if not found:
         found = [j for j, h in enumerate(header) if split_unit(h)[0].lower() == key]
     if not found:
-        raise LogError(f"no column named {spec!r} for the {role}; columns found: {names}", path=path, line=line,
+        raise LogError(f"no column named {quote(spec)} for the {role}; columns found: {names}", path=path, line=line,
                        fix=f"pass one of the names above or a 0-based index ({flag} COL)")
     if len(found) > 1:
-        raise LogError(f"ambiguous {role} column: {len(found)} columns are named {spec!r} (0-based "
-                       f"{', '.join(map(str, found))})", path=path, line=line, column=spec,
+        raise LogError(f"ambiguous {role} column: {len(found)} columns are named {quote(spec)} (0-based "
+                       f"{', '.join(map(str, found))})", path=path, line=line, column=shorten(spec),
                        fix=f"choose by 0-based index ({flag} N)")
     return found[0]
 
 
-def _by_alias(header, role, aliases, candidates, taken, names, path, line):
+def _by_alias(table, role, aliases, candidates, taken, names):
+    header, path, line = table.header, table.path, table.header_line
     flag = f"--{role.lower()}"
     if header is None:
         raise LogError("the first line has no column names, so the columns cannot be told apart", path=path,
                        line=line, fix="add a header line such as 'time,CV,PV', or give all three columns by 0-based "
                                       "index (--time 0 --cv 1 --pv 2)")
-    j = _find_alias(header, [c for c in candidates if c not in taken], aliases, role, path, line)
+    j = _find_alias(table, [c for c in candidates if c not in taken], aliases, role)
     if j is None:
-        again = _find_alias(header, [c for c in candidates if c in taken], aliases, role, path, line)
+        again = _find_alias(table, [c for c in candidates if c in taken], aliases, role)
         if again is not None:
-            raise LogError(f"the same column {header[again]!r} was chosen as {taken[again]} and {role}", path=path,
+            raise LogError(f"the same column {table.quote(header[again])} was chosen as {taken[again]} and {role}",
+                           path=path,
                            line=line, fix=f"choose different columns (--{role.lower()} COL)")
         raise LogError(f"no {role} column found; columns found: {names}", path=path, line=line,
                        fix=f"name the {role} column ({flag} COL, by name or 0-based index)")
@@ -141,22 +146,24 @@ def resolve(table: Table, spec, role, aliases, candidates, taken):
     """
     header, path, line = table.header, table.path, table.header_line
     ncols = table.width
-    names = ", ".join(repr(h) for h in header) if header is not None else f"{ncols} unnamed columns"
+    names = ", ".join(table.quote(h) for h in header) if header is not None else f"{ncols} unnamed columns"
     flag = f"--{role.lower()}"
     if isinstance(spec, bool):
-        raise LogError(f"{role} column {spec!r} is neither a name nor an index", path=path, fix=f"pass {flag} COL")
+        raise LogError(f"{role} column {quote(spec)} is neither a name nor an index", path=path,
+                       fix=f"pass {flag} COL")
     if isinstance(spec, (int, np.integer)):
         return _by_index(int(spec), role, ncols, names, path, line)
     if isinstance(spec, str):
         if header is None:
             if spec.strip().lstrip("-").isdigit():
                 return _by_index(int(spec), role, ncols, names, path, line)
-            raise LogError(f"the file has no header line, so there is no column named {spec!r}", path=path,
+            raise LogError(f"the file has no header line, so there is no column named {quote(spec)}", path=path,
                            line=line, fix=f"choose the {role} column by 0-based index ({flag} N)")
-        return _by_name(header, spec, role, names, path, line)
+        return _by_name(table, spec, role, names)
     if spec is not None:
-        raise LogError(f"{role} column {spec!r} is neither a name nor an index", path=path, fix=f"pass {flag} COL")
-    return _by_alias(header, role, aliases, candidates, taken, names, path, line)
+        raise LogError(f"{role} column {quote(spec)} is neither a name nor an index", path=path,
+                       fix=f"pass {flag} COL")
+    return _by_alias(table, role, aliases, candidates, taken, names)
 
 
 def require_distinct(table: Table, chosen: dict) -> None:
@@ -164,5 +171,6 @@ def require_distinct(table: Table, chosen: dict) -> None:
     for a in chosen:
         for b in chosen:
             if a < b and chosen[a] == chosen[b]:
-                raise LogError(f"the same column {colname(table.header, chosen[a])!r} was chosen as {a} and {b}",
+                name = table.quote(colname(table.header, chosen[a]))
+                raise LogError(f"the same column {name} was chosen as {a} and {b}",
                                path=table.path, line=table.header_line, fix="choose different columns")

@@ -119,7 +119,7 @@ def _require_time_axis(path, t, lines, column) -> None:
     n = t.size
     if n < MIN_SAMPLES:
         raise LogError(f"only {n} data row: a log needs at least {MIN_SAMPLES}", path=path,
-                       line=int(lines[0]) if n else None, fix="export a longer record")
+                       line=int(lines[0]) if n else None, fix="export a longer record (at least two samples)")
     found = first_disorder(t)
     if found is not None:
         i, repeated = found
@@ -315,7 +315,7 @@ def _gap_segments(path, grid, full_cv, full_pv, grid_lines, names, units, notes,
         logs.append(Log(grid.time[a:b], fill_cv[a:b], fill_pv[a:b], names, units, path, tuple(seg_notes)))
     if not logs:
         raise LogError(f"every segment between gaps is shorter than {MIN_SAMPLES} samples", path=path,
-                       fix="raise --max-gap")
+                       line=int(grid_lines[0]), fix="raise --max-gap (max_gap=S) to fill the gaps")
     return logs
 
 
@@ -387,7 +387,9 @@ def resample(path, t, cv, pv, lines, names, units, notes, opts) -> Log:
     period = float(opts.resample)
     ok_cv, ok_pv = np.isfinite(cv), np.isfinite(pv)
     if ok_cv.sum() < 1 or ok_pv.sum() < MIN_SAMPLES:
-        raise LogError("too few valid samples to resample", path=path, fix="check the masked cells")
+        raise LogError(f"too few valid samples to resample: {int(ok_cv.sum())} CV and {int(ok_pv.sum())} PV, "
+                       f"at least 1 CV and {MIN_SAMPLES} PV needed", path=path,
+                       fix="mask fewer cells (check the masked columns) or export a longer record")
     start = max(t[ok_cv][0], t[ok_pv][0])
     stop = t[ok_pv][-1]
     span = (stop - start) / period

@@ -131,7 +131,8 @@ class Log:
         index = range(self.n)[slice(start, stop)]
         if len(index) < MIN_SAMPLES:
             raise LogError(f"slice {start}:{stop} of a {self.n}-sample log leaves {len(index)} samples; "
-                           f"a log needs at least {MIN_SAMPLES}", path=self.source, fix="choose a wider range")
+                           f"a log needs at least {MIN_SAMPLES}", path=self.source or "<arrays>",
+                           fix=f"choose a range of at least {MIN_SAMPLES} samples")
         sl = slice(index.start, index.stop)
         note = f"sliced to samples {index.start}..{index.stop - 1} of {self.n}"
         return Log(self.time[sl], self.cv[sl], self.pv[sl], self.names, dict(self.units), self.source,
@@ -286,5 +287,5 @@ def require_rows(log: Log, n_needed: int, why: str) -> None:
     LogError
     """
     if log.n < int(n_needed):
-        raise LogError(f"{why} needs at least {int(n_needed)} rows, the log has {log.n}", path=log.source,
-                       fix="use a longer record or smaller settings")
+        raise LogError(f"{why} needs at least {int(n_needed)} rows, the log has {log.n}",
+                       path=log.source or "<arrays>", fix="use a longer record or smaller settings")

@@ -16,7 +16,7 @@ from hotrod_nlp.io.cells import numbers
 from hotrod_nlp.io.columns import TAG_ALIASES, TIME_ALIASES, VALUE_ALIASES, resolve
 from hotrod_nlp.io.gaps import to_segments
 from hotrod_nlp.io.log import first_disorder
-from hotrod_nlp.io.table import Table, check_ragged
+from hotrod_nlp.io.table import Table, check_ragged, colname
 from hotrod_nlp.io.timeparse import SECONDS_PER_DAY, parse_time, time_scale
 
 __all__ = ["read_long", "TAGS_SHOWN"]
@@ -40,9 +40,9 @@ def _require_tags(table: Table, tag_j, keys, cv_tag, pv_tag) -> None:
     found = list(dict.fromkeys(cells[tag_j] for _, cells in table.rows))
     for role, wanted in (("CV", cv_tag), ("PV", pv_tag)):
         if str(wanted).lower() not in keys:
-            shown = ", ".join(repr(t) for t in found[:TAGS_SHOWN]) + (" ..." if len(found) > TAGS_SHOWN else "")
+            shown = ", ".join(table.quote(t) for t in found[:TAGS_SHOWN]) + (" ..." if len(found) > TAGS_SHOWN else "")
             raise LogError(f"no rows for the {role} tag {wanted!r}; tags found: {shown}", path=table.path,
-                           column=table.header[tag_j], fix=f"pass one of the tags above as {role.lower()}_tag")
+                           column=colname(table.header, tag_j), fix=f"pass one of the tags above as {role.lower()}_tag")
     if str(cv_tag).lower() == str(pv_tag).lower():
         raise LogError(f"the same tag {cv_tag!r} was given for CV and PV", path=table.path,
                        fix="pass two different tags")
@@ -65,7 +65,8 @@ def _series(table: Table, keys, wanted, role, time_j, value_j, scale, opts, note
         i, repeated = found
         what = "duplicated time stamp" if repeated else "time not strictly increasing"
         raise LogError(f"{what} for the {role} tag (t = {tt[i]:g} s after {tt[i - 1]:g} s on line "
-                       f"{int(lines[i - 1])})", path=table.path, line=int(lines[i]), column=table.header[time_j],
+                       f"{int(lines[i - 1])})", path=table.path, line=int(lines[i]),
+                       column=colname(table.header, time_j),
                        fix="remove the duplicated or out-of-order rows of that tag")
     return _Series(tt, values, lines, parsed.origin)
 

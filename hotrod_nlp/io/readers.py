@@ -25,6 +25,10 @@ heavy imports.
 
 from __future__ import annotations
 
+import gc
+import os
+import time as _time
+from contextlib import contextmanager
 from dataclasses import dataclass
 from typing import Callable
 
@@ -33,10 +37,16 @@ from hotrod_nlp.io.gaps import JITTER_TOLERANCE, SENTINELS, longest
 from hotrod_nlp.io.log import Log
 from hotrod_nlp.io.long import read_long
 from hotrod_nlp.io.options import ReadOptions, check_options
+from hotrod_nlp.io.recognise import require_log_like
 from hotrod_nlp.io.table import Table, read_table
 from hotrod_nlp.io.wide import is_rsview, read_rsview, read_wide
 
-__all__ = ["Reader", "READERS", "reader_named", "read_log", "read_log_segments", "read_long_log"]
+__all__ = ["Reader", "READERS", "reader_named", "read_log", "read_log_segments", "read_long_log",
+           "PROGRESS_MIN_BYTES"]
+
+#: Files at least this large (about 300 000 rows, a second or more to read) report progress.
+PROGRESS_MIN_BYTES = 5 * 2 ** 20
+_MB = 2 ** 20
 
 
 @dataclass(frozen=True)
@@ -89,19 +99,69 @@ def reader_named(name: str) -> Reader:
     raise KeyError(name)
 
 
-def _load(path, columns: dict, opts: ReadOptions, reader: Reader | None = None) -> list:
+def _reporter(path, progress):
+    """``progress`` for a file of :data:`PROGRESS_MIN_BYTES` or more, with the seconds since the start; else None."""
+    if progress is None:
+        return None
+    try:
+        size = os.stat(path).st_size
+    except OSError:
+        return None  # read_table refuses it in one line
+    if size < PROGRESS_MIN_BYTES:
+        return None
+    start = _time.perf_counter()
+
+    def report(message):
+        progress(f"{path}: {message} ({_time.perf_counter() - start:.1f} s)")
+
+    report(f"reading {size / _MB:.0f} MB")
+    return report
+
+
+@contextmanager
+def _collector_paused():
+    """Python's cyclic garbage collector off for the block (and back on after, if it was on).
+
+    A table is a list of a list of cells per row: millions of small containers, none in a
+    reference cycle.  Each few hundred new containers start a collection that walks the
+    ones already made, which made reading quadratic: 2 million rows took 23.6 s, and with
+    the collector paused they take a few (benchmarks/results/io.md).
+    """
+    was_enabled = gc.isenabled()
+    gc.disable()
+    try:
+        yield
+    finally:
+        if was_enabled:
+            gc.enable()
+
+
+def _load(path, columns: dict, opts: ReadOptions, reader: Reader | None = None, progress=None) -> list:
     """Check the options, read ``path`` into a table and read it with ``reader`` (default: the first that
-    recognises it); returns the Log segments."""
+    recognises it); returns the Log segments.  ``progress(message)`` hears of each stage of a large file."""
     check_options(opts, str(path))
+    report = _reporter(str(path), progress)
+    with _collector_paused():
+        return _read_segments(path, columns, opts, reader, report)
+
+
+def _read_segments(path, columns, opts, reader, report) -> list:
+    """The body of :func:`_load`: the table, the check that it is a log, the reader's segments."""
     table = read_table(path, opts)
+    if report:
+        report(f"{len(table.rows)} rows split into cells")
+    require_log_like(table)
     if reader is None:
         reader = next(r for r in READERS if r.recognises is not None and r.recognises(table))
-    return reader.read(table, columns, opts)
+    segments = reader.read(table, columns, opts)
+    if report:
+        report(f"{sum(s.n for s in segments)} samples read")
+    return segments
 
 
 def read_log(path, time=None, cv=None, pv=None, *, resample=None, time_unit=None, delimiter=None, decimal=None,
              encoding=None, mask_bad_cells=False, mask_sentinels=False, sentinels=SENTINELS, max_gap=None,
-             gap="interpolate", jitter_tolerance=JITTER_TOLERANCE) -> Log:
+             gap="interpolate", jitter_tolerance=JITTER_TOLERANCE, progress=None) -> Log:
     """Read a trend log file into a uniformly sampled :class:`Log`.
 
     Parameters
@@ -142,6 +202,9 @@ def read_log(path, time=None, cv=None, pv=None, *, resample=None, time_unit=None
         Largest accepted deviation of a time stamp from the uniform grid, as a fraction
         of the period (default :data:`~hotrod_nlp.io.gaps.JITTER_TOLERANCE`).  Accepted
         jitter replaces the stamps by the fitted grid and says so in :attr:`Log.notes`.
+    progress : callable, optional
+        ``progress(message)`` gets a line at each stage of reading a file of
+        :data:`PROGRESS_MIN_BYTES` or more (a command's ``Progress``, printed on stderr).
 
     Returns
     -------
@@ -155,15 +218,15 @@ def read_log(path, time=None, cv=None, pv=None, *, resample=None, time_unit=None
     """
     opts = ReadOptions(resample, time_unit, delimiter, decimal, encoding, mask_bad_cells, mask_sentinels,
                        tuple(sentinels or ()), max_gap, gap, jitter_tolerance)
-    return longest(_load(path, {"time": time, "cv": cv, "pv": pv}, opts))
+    return longest(_load(path, {"time": time, "cv": cv, "pv": pv}, opts, progress=progress))
 
 
-def read_log_segments(path, time=None, cv=None, pv=None, **options) -> tuple:
+def read_log_segments(path, time=None, cv=None, pv=None, *, progress=None, **options) -> tuple:
     """Like :func:`read_log` with ``gap='split'``: every segment between gaps longer than ``max_gap``.
 
     Parameters
     ----------
-    path, time, cv, pv
+    path, time, cv, pv, progress
         As for :func:`read_log`.
     **options
         As for :func:`read_log`; ``max_gap`` is required.
@@ -177,10 +240,10 @@ def read_log_segments(path, time=None, cv=None, pv=None, **options) -> tuple:
     if options.get("max_gap") is None:
         raise LogError("read_log_segments needs max_gap (the longest gap to fill, in seconds)", path=str(path),
                        fix="pass max_gap=S")
-    return tuple(_load(path, {"time": time, "cv": cv, "pv": pv}, ReadOptions(**options)))
+    return tuple(_load(path, {"time": time, "cv": cv, "pv": pv}, ReadOptions(**options), progress=progress))
 
 
-def read_long_log(path, cv_tag, pv_tag, *, tag=None, time=None, value=None, **options) -> Log:
+def read_long_log(path, cv_tag, pv_tag, *, tag=None, time=None, value=None, progress=None, **options) -> Log:
     """Pivot a long (tag, time, value) export into a :class:`Log`.
 
     Historians often export one row per tag and sample.  The PV tag's time stamps
@@ -196,6 +259,8 @@ def read_long_log(path, cv_tag, pv_tag, *, tag=None, time=None, value=None, **op
     tag, time, value : str or int, optional
         The tag, time and value columns (name or 0-based index); default by alias
         (tag/tagname/name/point, time/timestamp, value/val).
+    progress : callable, optional
+        As for :func:`read_log`.
     **options
         As for :func:`read_log` (``time_unit``, ``resample``, ``max_gap``, masking, ...).
 
@@ -205,4 +270,4 @@ def read_long_log(path, cv_tag, pv_tag, *, tag=None, time=None, value=None, **op
         The longest segment.
     """
     columns = {"cv_tag": cv_tag, "pv_tag": pv_tag, "tag": tag, "time": time, "value": value}
-    return longest(_load(path, columns, ReadOptions(**options), reader_named("long")))
+    return longest(_load(path, columns, ReadOptions(**options), reader_named("long"), progress))

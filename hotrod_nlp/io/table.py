@@ -11,12 +11,16 @@ converted to a number here (:mod:`hotrod_nlp.io.cells` does that).
 from __future__ import annotations
 
 import csv
+import os
 import re
+import stat
 from dataclasses import dataclass
 
 from hotrod_nlp.errors import LogError
+from hotrod_nlp.io.quoting import quote, shorten
 
-__all__ = ["Table", "read_table", "decode", "cells_of", "detect_delimiter", "is_number", "colname", "check_ragged",
+__all__ = ["Table", "read_table", "decode", "decode_text", "cells_of", "detect_delimiter", "is_number", "colname",
+           "check_ragged",
            "NUMBER", "DECIMAL_COMMA", "DELIMITERS", "DELIMITER_SAMPLE_ROWS", "DECIMAL_SAMPLE_ROWS",
            "MATHCAD_MIN_COLUMNS"]
 
@@ -60,6 +64,9 @@ class Table:
         What reading the file involved (encoding, skipped lines, decimal commas...).
     header_line : int
         File line of the header (or of the first row without one).
+    latin1 : bool
+        The file was not valid UTF-8 and was read as Latin-1: messages quote only its
+        ASCII characters as they are (:meth:`quote`).
     """
 
     path: str
@@ -69,6 +76,11 @@ class Table:
     decimal: str
     notes: list
     header_line: int = 1
+    latin1: bool = False
+
+    def quote(self, text) -> str:
+        """``text`` from this file, quoted for a message (:func:`hotrod_nlp.io.quoting.quote`)."""
+        return quote(text, ascii_only=self.latin1)
 
     @property
     def width(self) -> int:
@@ -79,7 +91,7 @@ class Table:
 def colname(header, j):
     """Column ``j``'s name for a message, or its 1-based number when it has none."""
     if header is not None and 0 <= j < len(header) and header[j]:
-        return header[j]
+        return shorten(header[j])
     return j + 1
 
 
@@ -94,8 +106,38 @@ def is_number(cell, decimal) -> bool:
 # Bytes -> lines
 
 
+def _file_kind(mode) -> str | None:
+    """What a file that is not a regular file or a folder is, in words (None for a regular file)."""
+    if stat.S_ISREG(mode):
+        return None
+    if stat.S_ISFIFO(mode):
+        return "a named pipe (FIFO)"
+    if stat.S_ISSOCK(mode):
+        return "a socket"
+    if stat.S_ISCHR(mode) or stat.S_ISBLK(mode):
+        return "a device"
+    return "not a regular file"
+
+
 def _read_bytes(path) -> bytes:
-    """The file's bytes; a missing file, a folder or an unreadable file is refused."""
+    """The file's bytes; a missing file, a folder, a FIFO, a device or an unreadable file is refused.
+
+    The kind is checked before the file is opened: opening a FIFO would wait for a writer
+    forever, and a device may never end.
+    """
+    try:
+        mode = os.stat(path).st_mode
+    except FileNotFoundError:
+        raise LogError("file not found", path=path, fix="check the path") from None
+    except OSError as exc:
+        raise LogError(f"cannot read the file ({exc.strerror or exc})", path=path,
+                       fix="check the path and permissions") from None
+    if stat.S_ISDIR(mode):
+        raise LogError("this is a folder, not a log file", path=path, fix="pass the log file itself")
+    kind = _file_kind(mode)
+    if kind is not None:
+        raise LogError(f"this is {kind}, not a log file: the loader reads regular files only", path=path,
+                       fix="save the trend log to a file and pass that file")
     try:
         with open(path, "rb") as fh:
             return fh.read()
@@ -109,6 +151,12 @@ def _read_bytes(path) -> bytes:
 
 
 def decode(raw: bytes, path, encoding):
+    """The text of ``raw`` and a note on how it was decoded (:func:`decode_text` without its flag)."""
+    text, notes, _ = decode_text(raw, path, encoding)
+    return text, notes
+
+
+def decode_text(raw: bytes, path, encoding):
     """The text of ``raw`` and a note on how it was decoded.
 
     ``encoding`` when given; else UTF-16 after its byte-order mark, UTF-8 (BOM skipped),
@@ -119,6 +167,8 @@ def decode(raw: bytes, path, encoding):
     -------
     text : str
     notes : list of str
+    latin1 : bool
+        Whether the text was read as Latin-1 because it is not UTF-8.
     """
     if not raw.strip():
         raise LogError("the file is empty", path=path, line=1,
@@ -126,7 +176,7 @@ def decode(raw: bytes, path, encoding):
     notes = []
     if encoding:
         try:
-            return raw.decode(encoding).lstrip("\ufeff"), notes
+            return raw.decode(encoding).lstrip("\ufeff"), notes, False
         except (UnicodeDecodeError, LookupError) as exc:
             raise LogError(f"cannot decode the file as {encoding}: {exc}", path=path,
                            fix="pass the file's encoding") from None
@@ -137,7 +187,7 @@ def decode(raw: bytes, path, encoding):
             raise LogError("the file has a UTF-16 byte-order mark but is not valid UTF-16", path=path,
                            fix="save the file as UTF-8") from None
         notes.append("decoded as UTF-16 (byte-order mark)")
-        return text.lstrip("\ufeff"), notes
+        return text.lstrip("\ufeff"), notes, False
     if b"\x00" in raw:
         line = raw[: raw.index(b"\x00")].count(b"\n") + 1
         raise LogError("the file contains NUL bytes: it is binary or UTF-16 without a byte-order mark", path=path,
@@ -151,7 +201,8 @@ def decode(raw: bytes, path, encoding):
         text = raw.decode("latin-1")
         line = raw[: exc.start].count(b"\n") + 1
         notes.append(f"not UTF-8 (first odd byte on line {line}): read as Latin-1")
-    return text, notes
+        return text, notes, True
+    return text, notes, False
 
 
 def _content_lines(text, path, notes):
@@ -198,6 +249,8 @@ def cells_of(line, delimiter):
         cells = _split_quoted(line, delimiter)
     else:
         cells = line.split(delimiter)
+        if "'" not in line and "\ufeff" not in line:
+            return [c.strip() for c in cells]  # nothing to unquote: the common case, kept fast
     out = []
     for c in cells:
         c = c.strip().strip("\ufeff").strip()
@@ -264,6 +317,35 @@ def _detect_decimal(rows, header, header_number, delimiter, path, notes):
     return "."
 
 
+def _one_field_header(header_line, data_lines, delimiter, notes):
+    """A header that is one quoted field over delimited data, split into the data's column count.
+
+    Hand-edited exports sometimes quote the whole header line (``"time CO   PV"``) over
+    tab-separated rows.  When the sample ``data_lines`` all have the same number of cells
+    (two or more) and the quoted text splits at the rows' separator (else at blanks) into
+    as many names, those are the header.
+
+    Returns
+    -------
+    (list of str, str or None) or None
+        The names and the rows' separator; None when the header is not such a line.
+    """
+    text = header_line.strip()
+    if len(text) < 2 or text[0] != '"' or text[-1] != '"' or '"' in text[1:-1] or not data_lines:
+        return None
+    row_delimiter = delimiter if delimiter is not None else detect_delimiter(data_lines[0], data_lines[1:])
+    widths = {len(cells_of(line, row_delimiter)) for line in data_lines}
+    if len(widths) != 1 or min(widths) < 2:
+        return None
+    inner = text[1:-1]
+    names = inner.split(row_delimiter) if row_delimiter is not None and row_delimiter in inner else inner.split()
+    names = [name.strip() for name in names]
+    if len(names) != min(widths) or not all(names):
+        return None
+    notes.append(f"the header line is one quoted field: split into the {len(names)} columns of the data rows")
+    return names, row_delimiter
+
+
 def read_table(path, opts) -> Table:
     """Read ``path`` into a :class:`Table`.
 
@@ -279,14 +361,21 @@ def read_table(path, opts) -> Table:
         For a file that cannot be read, decoded or split into a header and data rows.
     """
     path = str(path)
-    text, notes = decode(_read_bytes(path), path, opts.encoding)
+    text, notes, latin1 = decode_text(_read_bytes(path), path, opts.encoding)
     numbered = _content_lines(text, path, notes)
+    del text  # the lines hold it now: a large log is not kept twice
     header_number, header_line = numbered[0]
     delimiter = opts.delimiter
+    sample = [ln for _, ln in numbered[1:DELIMITER_SAMPLE_ROWS + 1]]
     if delimiter is None:
-        delimiter = detect_delimiter(header_line, [ln for _, ln in numbered[1:DELIMITER_SAMPLE_ROWS + 1]])
-    header = cells_of(header_line, delimiter)
+        delimiter = detect_delimiter(header_line, sample)
+    one_field = _one_field_header(header_line, sample, opts.delimiter, notes)
+    if one_field is not None:
+        header, delimiter = one_field
+    else:
+        header = cells_of(header_line, delimiter)
     rows = [(number, cells_of(line, delimiter)) for number, line in numbered[1:]]
+    del numbered
     header, header_number, rows = _skip_mathcad_index(header, header_number, rows, notes)
     decimal = opts.decimal
     if decimal is None:
@@ -297,7 +386,7 @@ def read_table(path, opts) -> Table:
     if not rows:
         raise LogError("no data rows after the header", path=path, line=header_number,
                        fix="export the trend log with its data rows")
-    return Table(path, header, rows, delimiter, decimal, notes, header_number)
+    return Table(path, header, rows, delimiter, decimal, notes, header_number, latin1)
 
 
 def check_ragged(table: Table) -> None:

@@ -3,8 +3,12 @@
 The first row fixes the kind: numbers (seconds, or scaled by a time unit), clock times
 ``HH:MM:SS[.fff]`` (optional AM/PM; a drop of more than 12 h is midnight), or date-times
 (ISO ``YYYY-MM-DD HH:MM:SS``, US ``M/D/YYYY``, European ``D.M.YYYY``), also with the date
-in a column of its own and milliseconds in another (the RSView export).  Stamps are
-turned into seconds from the first row; the absolute start is kept as the origin.
+in a column of its own and milliseconds in another (the RSView export).  A date-time may
+end in ``Z`` or a UTC offset (``+02:00``, ``-0500``): stamps with offsets are converted to
+UTC, so rows with different offsets (a change to or from summer time) lie on one time
+base; a stamp without any zone among stamps with offsets is refused (its time base is
+unknown).  Stamps are turned into seconds from the first row; the absolute start is kept
+as the origin.
 """
 
 from __future__ import annotations
@@ -21,7 +25,7 @@ from hotrod_nlp.io.table import NUMBER, Table, colname, is_number
 from hotrod_nlp.io.units import is_time_unit, seconds_per
 
 __all__ = ["ParsedTime", "parse_time", "parse_date", "parse_clock", "time_scale", "DATETIME", "SECONDS_PER_DAY",
-           "MIDNIGHT_DROP", "TWO_DIGIT_YEAR_BASE", "MAX_CLOCK_SECONDS"]
+           "MIDNIGHT_DROP", "TWO_DIGIT_YEAR_BASE", "MAX_CLOCK_SECONDS", "MAX_UTC_OFFSET_HOURS", "utc_offset"]
 
 #: Seconds in a day.
 SECONDS_PER_DAY = 86400.0
@@ -36,14 +40,19 @@ _HOURS_AMPM = 12
 _MAX_HOUR = 23
 _MAX_MINUTE = 59
 _MS_PER_SECOND = 1000.0
+#: A UTC offset lies within +-MAX_UTC_OFFSET_HOURS (UTC-12 .. UTC+14).
+MAX_UTC_OFFSET_HOURS = 14
+_UTC = "Z"
 
 _CLOCK = re.compile(r"(\d{1,2}):(\d{2})(?::(\d{2}(?:[.,]\d*)?))?\s*([AaPp][Mm])?")
 _DATE_ISO = re.compile(r"(\d{4})-(\d{1,2})-(\d{1,2})")
 _DATE_US = re.compile(r"(\d{1,2})/(\d{1,2})/(\d{2,4})")
 _DATE_EU = re.compile(r"(\d{1,2})\.(\d{1,2})\.(\d{4})")
-#: A date-time cell: a date, then optionally a clock time (``T`` or blanks between), optionally ``Z``.
+#: A date-time cell: a date, then optionally a clock time (``T`` or blanks between), then optionally
+#: ``Z`` or a UTC offset ``+HH:MM`` / ``-HHMM``.
 DATETIME = re.compile(r"(?P<date>\d{4}-\d{1,2}-\d{1,2}|\d{1,2}/\d{1,2}/\d{2,4}|\d{1,2}\.\d{1,2}\.\d{4})"
-                      r"(?:[ T]+(?P<clock>.+?))?\s*Z?")
+                      r"(?:[ T]+(?P<clock>.+?))?\s*(?P<zone>Z|[+-]\d{2}:?\d{2})?")
+_OFFSET = re.compile(r"([+-])(\d{2}):?(\d{2})")
 
 
 def time_scale(unit, path):
@@ -104,6 +113,19 @@ def parse_clock(text):
     return h * 3600.0 + mi * 60.0 + s
 
 
+def utc_offset(zone):
+    """Seconds east of UTC of a zone designator ``Z``, ``+02:00``, ``-0500``; None when it is none of them."""
+    if zone == _UTC:
+        return 0.0
+    m = _OFFSET.fullmatch(zone or "")
+    if not m:
+        return None
+    hours, minutes = int(m.group(2)), int(m.group(3))
+    if hours > MAX_UTC_OFFSET_HOURS or minutes > _MAX_MINUTE:
+        return None
+    return (-1.0 if m.group(1) == "-" else 1.0) * (hours * 3600.0 + minutes * 60.0)
+
+
 @dataclass(frozen=True)
 class ParsedTime:
     """A time column in seconds.
@@ -134,6 +156,8 @@ class _StampReader:
         self.table, self.j, self.date_j, self.ms_j = table, j, date_j, ms_j
         self.dates = {}
         self.kind = None  # "clock" or "datetime" (time column only)
+        self.offsets = set()  # the UTC offsets seen (``+02:00``...), converted to UTC
+        self.unzoned = False  # a date-time without Z or offset was seen
 
     def __call__(self, number, cells):
         """``(ordinal day or None, seconds of the day)`` of a row."""
@@ -144,7 +168,8 @@ class _StampReader:
         if self.ms_j is not None:
             ms = cells[self.ms_j]
             if not NUMBER.fullmatch(ms) or not 0 <= float(ms) < _MS_PER_SECOND:
-                _fail(self.table, number, self.ms_j, f"milliseconds {ms!r} are not a number from 0 to 999",
+                _fail(self.table, number, self.ms_j,
+                      f"milliseconds {self.table.quote(ms)} are not a number from 0 to 999",
                       "correct the cell")
             seconds += float(ms) / _MS_PER_SECOND
         return day, seconds
@@ -156,14 +181,32 @@ class _StampReader:
         if day is None:
             day = parse_date(dcell)
             if day is None:
-                _fail(self.table, number, self.date_j, f"cannot read the date {dcell!r}",
+                _fail(self.table, number, self.date_j, f"cannot read the date {self.table.quote(dcell)}",
                       "write dates as YYYY-MM-DD, M/D/YYYY or D.M.YYYY")
             self.dates[dcell] = day
         cell = cells[self.j]
         seconds = parse_clock(cell)
         if seconds is None:
-            _fail(self.table, number, self.j, f"cannot read the clock time {cell!r}", "write times as HH:MM:SS[.fff]")
+            _fail(self.table, number, self.j, f"cannot read the clock time {self.table.quote(cell)}",
+                  "write times as HH:MM:SS[.fff]")
         return day, seconds
+
+    def _offset(self, number, cell, zone):
+        """Seconds east of UTC of a stamp's zone (0 for ``Z`` or none); refuse a stamp without a zone
+        among stamps with offsets, and an offset beyond +-14 h."""
+        offset = utc_offset(zone) if zone else 0.0
+        if offset is None:
+            _fail(self.table, number, self.j, f"the UTC offset of {self.table.quote(cell)} is beyond "
+                  f"+-{MAX_UTC_OFFSET_HOURS} h", "write the offset as +HH:MM")
+        if zone and zone != _UTC:
+            self.offsets.add(zone)
+        elif not zone:
+            self.unzoned = True
+        if self.offsets and self.unzoned:
+            _fail(self.table, number, self.j, f"time stamp {self.table.quote(cell)} mixes stamps with a UTC "
+                  "offset and stamps without one: their time base is unknown",
+                  "write every stamp with its offset (or Z), or none")
+        return offset
 
     def _stamp(self, number, cell):
         """A date-time or a clock time in one cell, of the same kind as the first row's."""
@@ -176,19 +219,22 @@ class _StampReader:
                 self.dates[m.group("date")] = day
             seconds = parse_clock(m.group("clock")) if m.group("clock") else 0.0
             if day is None or seconds is None:
-                _fail(self.table, number, self.j, f"cannot read the date-time {cell!r}",
+                _fail(self.table, number, self.j, f"cannot read the date-time {self.table.quote(cell)}",
                       "write date-times as YYYY-MM-DD HH:MM:SS[.fff]")
+            seconds -= self._offset(number, cell, m.group("zone"))
             this = "datetime"
         else:
             seconds = parse_clock(cell)
             if seconds is None:
-                _fail(self.table, number, self.j, f"time {cell!r} is neither a number nor a clock time" if cell
+                _fail(self.table, number, self.j,
+                      f"time {self.table.quote(cell)} is neither a number nor a clock time" if cell
                       else "blank time cell", "write the time as seconds, HH:MM:SS or a date-time")
             this = "clock"
         if self.kind is None:
             self.kind = this
         elif self.kind != this:
-            _fail(self.table, number, self.j, f"time {cell!r} is a {this} but earlier rows hold a {self.kind}",
+            _fail(self.table, number, self.j,
+                  f"time {self.table.quote(cell)} is a {this} but earlier rows hold a {self.kind}",
                   "use one time format throughout")
         return day, seconds
 
@@ -216,9 +262,12 @@ def _stamped_time(table, j, date_j, ms_j) -> ParsedTime:
         out += (day_numbers - day_numbers[0]) * SECONDS_PER_DAY
     start = out[0]
     origin = (int(day_numbers[0]), float(start))
+    if read.offsets:
+        notes.append(f"time stamps with UTC offsets ({', '.join(sorted(read.offsets))}) converted to UTC")
     if date_j is not None or read.kind == "datetime":
         stamp = _dt.datetime.fromordinal(int(day_numbers[0])) + _dt.timedelta(seconds=float(start))
-        notes.append(f"time from time stamps, t = 0 at {stamp.isoformat(sep=' ', timespec='milliseconds')}")
+        notes.append(f"time from time stamps, t = 0 at {stamp.isoformat(sep=' ', timespec='milliseconds')}"
+                     + (" UTC" if read.offsets else ""))
     else:
         notes.append(f"time from clock times, t = 0 at {rows[0][1][j]}")
     return ParsedTime(out - start, tuple(notes), origin)

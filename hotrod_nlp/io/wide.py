@@ -69,7 +69,7 @@ def _rsview_layout(table: Table, columns) -> Layout:
                                              for j in values):
         if len(values) != 2:
             raise LogError(f"the export has {len(values)} value columns "
-                           f"({', '.join(repr(header[j]) for j in values)}): which is CV and which PV?",
+                           f"({', '.join(table.quote(header[j]) for j in values)}): which is CV and which PV?",
                            path=table.path, line=table.header_line, fix="choose them with --cv COL --pv COL")
         cv_j, pv_j = values
         notes = (f"RSView/Mathcad-style export: CV is column {header[cv_j]!r} and PV column "
@@ -134,8 +134,9 @@ def _mask_flagged(table: Table, j, s, values, opts, notes) -> None:
         return
     i = int(np.flatnonzero(flagged)[0])
     if not opts.mask_bad_cells:
-        raise LogError(f"status {table.rows[i][1][s]!r} flags the value in column {header[j]!r} as bad",
-                       path=table.path, line=table.rows[i][0], column=header[s],
+        raise LogError(f"status {table.quote(table.rows[i][1][s])} flags the value in column "
+                       f"{table.quote(header[j])} as bad",
+                       path=table.path, line=table.rows[i][0], column=colname(header, s),
                        fix="mask flagged values as gaps with --mask-bad-cells (mask_bad_cells=True) "
                            "and --max-gap S")
     values[flagged] = np.nan
