@@ -8,7 +8,8 @@ import casadi as ca
 import pytest
 
 from hotrod_nlp.errors import OptionError
-from hotrod_nlp.ident.models import DEAD_TIME, FOPDT, MODELS, SOPDT, SOPDT3, get_model, three_lag_rhs, two_lag_rhs
+from hotrod_nlp.ident.models import (DEAD_TIME, FOPDT, MODELS, PV_UNIT_POWERS, SOPDT, SOPDT3, get_model, three_lag_rhs,
+                                     two_lag_rhs)
 
 
 @pytest.mark.parametrize("model", [FOPDT, SOPDT, SOPDT3], ids=lambda m: m.name)
@@ -52,3 +53,35 @@ def test_get_model():
     with pytest.raises(OptionError, match="unknown model 'sopdt4'"):
         get_model("sopdt4")
     assert all(math.isinf(SOPDT.parameter(n).upper) for n in ("tau1", "tau2"))
+
+
+@pytest.mark.parametrize("model", [FOPDT, SOPDT, SOPDT3], ids=lambda m: m.name)
+def test_pv_affine_models_are_equivariant_under_an_affine_pv_map(model):
+    # the declaration pv_affine=True (issue 15) checked on the equations: with PV = a + b PV', states
+    # x = a + b x' and each parameter mapped by its unit code, rhs(x, u, p) = b rhs'(x', u, p') exactly
+    assert model.pv_affine
+    a, b = 250.0, -0.125   # a negative b: the sign reversal PV -> -PV is the same map
+    p_norm = {"gain": 2.0, "tau1": 100.0, "tau2": 20.0, "tau3": 5.0, "ambient": -3.0}
+    p = {}
+    for name, value in p_norm.items():
+        unit = model.parameter(name).unit if name in model.parameter_names else "time"
+        p[name] = value * b ** PV_UNIT_POWERS[unit] + (a if unit == "pv" else 0.0)
+    x_norm = [1.5, -0.25, 0.75][: len(model.states)]
+    x = [a + b * v for v in x_norm]
+    rhs = [float(ca.DM(v)) for v in model.rhs(x, 40.0, p, 0.0)]
+    rhs_norm = [float(ca.DM(v)) for v in model.rhs(x_norm, 40.0, p_norm, 0.0)]
+    # a, b, every value above is a short binary fraction: the products are exact up to 1 ulp of the terms
+    assert rhs == pytest.approx([b * v for v in rhs_norm], rel=1e-12, abs=1e-12)
+
+
+def test_pv_affine_refuses_a_parameter_in_pv_units_the_map_would_move():
+    from hotrod_nlp.ident.models import Model, Parameter
+
+    # a switch width in PV units with a positive lower bound is not carried by PV -> a + b PV'
+    width = Parameter("width", "pv", lower=0.1)
+    with pytest.raises(ValueError, match="declare the model pv_affine=False"):
+        Model("m", ("x",), (width,), rhs=lambda x, u, p, t: [u - x[0]], pv_affine=True)
+    with pytest.raises(ValueError, match="known unit code"):
+        Model("m", ("x",), (Parameter("k", "pv^2"),), rhs=lambda x, u, p, t: [u - x[0]], pv_affine=True)
+    # without the declaration the model is accepted and fitted as it is
+    assert not Model("m", ("x",), (width,), rhs=lambda x, u, p, t: [u - x[0]]).pv_affine

@@ -25,6 +25,19 @@ agree to 1e-8 relative or better (measured on 12 logs, most to 1e-14 because
 the scaled iterations coincide).  The tests use rtol = 1e-6, a hundredfold
 margin, and an absolute 1e-6 s on the dead time (1e-6 of a sample).
 
+Issue 15 adds the extreme ranges (``test_pv_offset_*``, ``test_pv_scale_*``, ``test_pv_sign_*``):
+
+- PV -> PV + b, b from 1e-6 to 1e12: Ta -> Ta + b, every other parameter, every standard error
+  and the MSE unchanged;
+- PV -> c PV, c from 1e-12 to 1e12: G -> c G, Ta -> c Ta and their standard errors times c, the
+  MSE times c^2, lags and dead time (and their standard errors) unchanged;
+- PV -> r - PV (a reverse-acting process): G -> -G, Ta -> r - Ta, lags, dead time, MSE and every
+  standard error unchanged.
+
+These hold only because the fit solves an extreme PV in normalised units
+(``shooting.PvMap``) and detects the sign of the gain (``arx_search.detect_gain_sign``); before
+issue 15, PV + 1e12 gave standard errors wrong by 100 % and PV x 1e-12 a different fit.
+
 Two other properties of issue 7 are tested elsewhere and not duplicated here:
 the parsers raise nothing but :class:`~hotrod_nlp.errors.LogError` on
 arbitrary bytes (``tests/test_data.py::test_arbitrary_bytes_raise_only_log_error``
@@ -39,7 +52,7 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, Phase, given, settings
+from hypothesis import HealthCheck, Phase, example, given, settings
 from hypothesis import strategies as st
 
 from hotrod_nlp.ident import shooting
@@ -179,3 +192,98 @@ def test_pv_responding_later_adds_the_shift_to_the_dead_time(seed, k):
     "for the same data unshifted, reported as success=True (found by the property above over k <= 30)"))
 def test_long_shift_found_by_hypothesis():
     _check_shift(3689, 28)
+
+
+# ---- issue 15: offset, scale and sign of the PV over extreme ranges ----------------------------------------
+
+#: noise standard deviation of the generated logs (``_generated``), PV units
+NOISE_SD = 0.2
+#: float64's relative rounding, half an ulp: PV + b is stored to within b * HALF_ULP
+HALF_ULP = 2.0**-53
+LAGS = ("tau1", "tau2", "dead_time")
+
+
+def _offset_rtol(offset: float) -> float:
+    """Relative agreement of the fit of PV + offset with the fit of PV.
+
+    RTOL is the solver's tolerance (module docstring).  On top, PV + b is stored rounded to
+    b * HALF_ULP (6e-5 at b = 1e12), a data change of that size in every sample, random in sign:
+    it moves an estimate by about rounding / noise of its standard error (and no standard error
+    here exceeds its value), and a standard error or the MSE by the same relative amount.
+    Measured at b = 1e12 on seeds 1 and 2: parameters 1.4e-6, standard errors 4.1e-5, MSE 1.3e-5,
+    against 1e-6 + 3.1e-4 allowed.
+    """
+    return RTOL + offset * HALF_ULP / NOISE_SD
+
+
+def _assert_same_stderr(moved, base, rtol, names):
+    for name in names:
+        # the same relative standard error: rtol as for the values (see the callers)
+        assert moved.stderr[name] == pytest.approx(base.stderr[name], rel=rtol), name
+
+
+@PROPERTY_SETTINGS
+@given(seed=st.integers(0, 10**6), exponent=st.floats(-6.0, 12.0))
+@example(seed=1, exponent=12.0)
+@example(seed=2, exponent=-6.0)
+def test_pv_offset_from_1e_minus_6_to_1e12_moves_only_the_ambient(seed, exponent):
+    offset = 10.0**exponent
+    _, time, cv, pv = _generated(seed)
+    base = _fit(time, cv, pv)
+    moved = _fit(time, cv, pv + offset)
+    rtol = _offset_rtol(offset)
+    # exact symmetry G u + (Ta + b): the ambient absorbs the offset; tolerance _offset_rtol, plus the
+    # rounding of the subtraction itself (the fitted Ta + b is stored to (Ta + b) * HALF_ULP)
+    assert moved.params["ambient"] - offset == pytest.approx(base.params["ambient"], rel=rtol,
+                                                             abs=2 * offset * HALF_ULP)
+    for name in ("gain",) + LAGS:
+        _close_rtol(moved.params[name], base.params[name], name, rtol)
+    _assert_same_stderr(moved, base, rtol, PARAMS)
+    # the MSE is unchanged (same tolerance: the stored data move by offset * HALF_ULP)
+    assert moved.mse == pytest.approx(base.mse, rel=rtol)
+
+
+def _close_rtol(actual, expected, name, rtol):
+    # as _close, with the caller's relative tolerance; dead time also 1e-6 s absolute (1e-6 sample)
+    assert actual == pytest.approx(expected, rel=rtol, abs=1e-6 if name == "dead_time" else 0.0), name
+
+
+@PROPERTY_SETTINGS
+@given(seed=st.integers(0, 10**6), exponent=st.floats(-12.0, 12.0))
+@example(seed=1, exponent=-12.0)
+@example(seed=2, exponent=12.0)
+def test_pv_scale_from_1e_minus_12_to_1e12_scales_gain_ambient_and_mse(seed, exponent):
+    # beyond issue 15's 1e-6: below a PV spread of 1e-6 (PV_SCALE_FLOOR) the unnormalised fit was wrong
+    c = 10.0**exponent
+    _, time, cv, pv = _generated(seed)
+    base = _fit(time, cv, pv)
+    scaled = _fit(time, cv, c * pv)
+    # exact symmetry c (G u + Ta) = (c G) u + c Ta; c * PV is stored to 1 ulp relative, far below the
+    # noise, so the tolerance is the solver's RTOL (measured: at most 4e-9 relative, seeds 1, 2)
+    for name in ("gain", "ambient"):
+        _close_rtol(scaled.params[name], c * base.params[name], name, RTOL)
+        assert scaled.stderr[name] == pytest.approx(c * base.stderr[name], rel=RTOL), name
+    for name in LAGS:
+        _close_rtol(scaled.params[name], base.params[name], name, RTOL)
+    _assert_same_stderr(scaled, base, RTOL, LAGS)
+    assert scaled.mse == pytest.approx(c * c * base.mse, rel=RTOL)
+
+
+@PROPERTY_SETTINGS
+@given(seed=st.integers(0, 10**6), reference=st.floats(-500.0, 500.0))
+@example(seed=1, reference=0.0)
+@example(seed=2, reference=228.0)
+def test_pv_sign_reversal_reverses_gain_and_ambient(seed, reference):
+    # a reverse-acting process: the PV falls when the CV rises (issue 11's cooler)
+    _, time, cv, pv = _generated(seed)
+    base = _fit(time, cv, pv)
+    mirrored = _fit(time, cv, reference - pv)
+    # exact symmetry r - (G u + Ta) = (-G) u + (r - Ta); reference - PV is exact to 1 ulp of the PV,
+    # so the tolerance is the solver's RTOL (measured: 0 for r = 0, at most 3e-13 for r = 228)
+    _close_rtol(mirrored.params["gain"], -base.params["gain"], "gain", RTOL)
+    assert mirrored.params["ambient"] == pytest.approx(reference - base.params["ambient"], rel=RTOL,
+                                                       abs=RTOL * abs(reference) + 1e-9)
+    for name in LAGS:
+        _close_rtol(mirrored.params[name], base.params[name], name, RTOL)
+    _assert_same_stderr(mirrored, base, RTOL, PARAMS)
+    assert mirrored.mse == pytest.approx(base.mse, rel=RTOL)

@@ -262,3 +262,139 @@ def test_cli_fit_json(hotrod_path, capsys):
     assert set(out["stderr"]) == set(out["params"])
     assert set(out["solver"]) >= {"status", "success", "iterations", "seconds"}
     assert out["mse"] <= 0.195 and out["n"] == 1318  # issue 3 target
+
+
+# ---- issue 15: too few samples, extreme PV offset / scale, a reverse-acting PV, a singular fit --------------
+
+def _short_plant_log(n):
+    # a 30 s + 8 s plant, a staircase from 40 s: the first n samples
+    plant = VirtualHotRod(gain=3.0, tau1=30.0, tau2=8.0, dead_time=4.3, ambient=70.0, noise_sd=0.2, resolution=0.0)
+    t = np.arange(500) * 1.0
+    cv = staircase(500, [15.0, 70.0, 35.0, 85.0], 140, lead=40)
+    _, pv = simulate_plant(plant, t, cv, rng=1)
+    return t[:n], cv[:n], np.asarray(pv, float)[:n]
+
+
+def test_minimum_samples_is_ten_per_estimated_parameter():
+    # SOPDT: gain, tau1, tau2, ambient + dead time = 5 parameters -> 50 samples; ic=free adds its 2 states
+    assert shooting.MIN_SAMPLES_PER_PARAMETER == 10
+    assert shooting.min_samples(SOPDT) == 50 and shooting.min_samples(FOPDT) == 40
+    assert shooting.min_samples(SOPDT, "free") == 70
+    # more than the seed worksheet's 12-row minimum, for every model (issue 15)
+    assert min(shooting.min_samples(m) for m in (FOPDT, SOPDT, SOPDT3)) > 12
+
+
+@pytest.mark.parametrize("n", [2, 3, 49])
+def test_too_few_samples_are_refused_with_file_and_fix(n):
+    t, cv, pv = _short_plant_log(n)
+    cv = cv.copy()
+    cv[-1] = cv[0] + 10.0   # the CV moves, so only the sample count can refuse it
+    log = log_from_arrays(t, cv, pv, source="short.txt")
+    with pytest.raises(HotrodError) as info:
+        shooting.fit(log)
+    text = str(info.value)
+    assert text.startswith("short.txt: ") and "needs at least 50 samples" in text and f"the log has {n}" in text
+    assert "fix: use a record of at least 50 samples" in text
+    # the NLP's own guard never reaches the user
+    assert "need at least 3 samples" not in text
+
+
+def test_weighted_samples_count_towards_the_minimum():
+    t, cv, pv = _short_plant_log(200)
+    weights = np.zeros(200)
+    weights[:49] = 1.0
+    with pytest.raises(HotrodError, match="needs at least 50 samples .* 49 weighted samples"):
+        shooting.fit(log_from_arrays(t, cv, pv), weights=weights)
+
+
+def test_cli_three_row_log_exits_2_in_one_line(tmp_path, capsys):
+    from hotrod_nlp.cli import main
+
+    path = tmp_path / "three.txt"
+    path.write_text('"time"\t"CO"\t"PV"\n0\t10\t114\n500\t80\t300\n1000\t80\t340\n')
+    assert main(["fit", str(path)]) == 2
+    captured = capsys.readouterr()
+    # before issue 15 this printed "gain = 3.82879 ± 0.0002039": five parameters from three points
+    assert captured.out == "" and "Traceback" not in captured.err
+    lines = captured.err.strip().splitlines()
+    assert len(lines) == 1 and "three.txt" in lines[0] and "needs at least 50 samples" in lines[0]
+
+
+def _hotrod_with_pv(hotrod_log, pv):
+    return log_from_arrays(hotrod_log.time, hotrod_log.cv, pv)
+
+
+#: The Hot Rod fit moved by an exact symmetry agrees with the Hot Rod fit to the solver's tolerance: IPOPT
+#: stops at a scaled KKT error of 1e-9; the transformed PV is exact (whole degrees + 1e12 and x 2^-k are
+#: exact in float64); measured agreement 3e-9 relative or better.  1e-6 is a thousandfold margin.
+SYMMETRY_RTOL = 1e-6
+
+
+def test_pv_plus_1e12_gives_the_hotrod_uncertainty(hotrod_log, hotrod_fit):
+    moved = shooting.fit(_hotrod_with_pv(hotrod_log, hotrod_log.pv + 1e12))
+    assert moved.success
+    # before issue 15: gain ± 6.9e-23 and every pair of parameters correlated ±1 (not_identifiable)
+    assert moved.stderr["gain"] == pytest.approx(hotrod_fit.stderr["gain"], rel=SYMMETRY_RTOL)
+    for name in ("gain", "tau1", "tau2", "dead_time"):
+        assert moved.params[name] == pytest.approx(hotrod_fit.params[name], rel=SYMMETRY_RTOL), name
+        assert moved.stderr[name] == pytest.approx(hotrod_fit.stderr[name], rel=SYMMETRY_RTOL), name
+    # ambient + 1e12 is stored to 1.2e-4 (one ulp at 1e12)
+    assert moved.params["ambient"] - 1e12 == pytest.approx(hotrod_fit.params["ambient"], abs=2.5e-4)
+    assert moved.mse == pytest.approx(hotrod_fit.mse, rel=SYMMETRY_RTOL)
+    assert "not_identifiable" not in [w for w, _ in moved.warnings]
+    assert "1000000000076.39 ± 0.1195" in moved.summary()   # the printed ambient resolves its error
+
+
+def test_pv_times_1e_minus_300_gives_the_hotrod_fit(hotrod_log, hotrod_fit):
+    tiny = shooting.fit(_hotrod_with_pv(hotrod_log, hotrod_log.pv * 1e-300))
+    assert tiny.success
+    # before issue 15: tau1 223.8 (truth 170.9), every standard error 0, MSE 0
+    for name in ("tau1", "tau2", "dead_time"):
+        assert tiny.params[name] == pytest.approx(hotrod_fit.params[name], rel=SYMMETRY_RTOL), name
+        assert tiny.stderr[name] == pytest.approx(hotrod_fit.stderr[name], rel=SYMMETRY_RTOL), name
+    for name in ("gain", "ambient"):
+        # x 1e-300 is one rounding (1 ulp relative) of each sample: the solver's tolerance still rules
+        assert tiny.params[name] == pytest.approx(1e-300 * hotrod_fit.params[name], rel=SYMMETRY_RTOL), name
+        assert tiny.stderr[name] == pytest.approx(1e-300 * hotrod_fit.stderr[name], rel=SYMMETRY_RTOL), name
+    assert tiny.sigma == pytest.approx(1e-300 * hotrod_fit.sigma, rel=SYMMETRY_RTOL)
+    # the MSE, 0.19e-600, is below float64's range: 0, and the summary says so
+    assert tiny.mse == 0.0 and "MSE = 0 underflows float64" in tiny.summary()
+
+
+def test_mirrored_hotrod_fits_a_negative_gain(hotrod_log, hotrod_fit):
+    mirrored = shooting.fit(_hotrod_with_pv(hotrod_log, 228.0 - hotrod_log.pv))
+    assert mirrored.success
+    # before issue 15: gain -1.64, both lags at their 0.5 s bound, dead time 616 s, MSE 4810
+    assert mirrored.params["gain"] == pytest.approx(-hotrod_fit.params["gain"], rel=SYMMETRY_RTOL)
+    assert mirrored.params["ambient"] == pytest.approx(228.0 - hotrod_fit.params["ambient"], rel=SYMMETRY_RTOL)
+    for name in ("tau1", "tau2", "dead_time"):
+        assert mirrored.params[name] == pytest.approx(hotrod_fit.params[name], rel=SYMMETRY_RTOL), name
+    for name in PARAMS:
+        assert mirrored.stderr[name] == pytest.approx(hotrod_fit.stderr[name], rel=SYMMETRY_RTOL), name
+    assert mirrored.mse == pytest.approx(hotrod_fit.mse, rel=SYMMETRY_RTOL)
+
+
+def test_gain_sign_is_detected_from_the_data(hotrod_log):
+    from hotrod_nlp.ident.arx_search import detect_gain_sign
+
+    assert detect_gain_sign(hotrod_log) == 1.0
+    assert detect_gain_sign(_hotrod_with_pv(hotrod_log, 228.0 - hotrod_log.pv)) == -1.0
+
+
+def test_hotrod_is_fitted_without_normalisation(hotrod_log):
+    # the Hot Rod (spread 132 °F, mean 2.4 spreads) is inside the limits: solved as it is, bit for bit
+    assert shooting.PvMap.of(SOPDT, hotrod_log.pv) is None
+    pv_map = shooting.PvMap.of(SOPDT, hotrod_log.pv + 1e12)
+    assert pv_map is not None and pv_map.scale == 128.0   # a power of two near the spread: exact scaling
+
+
+def test_singular_fit_prints_not_determined_never_pinv_numbers():
+    from hotrod_nlp.io import to_jsonable
+
+    # 60 samples, one step 20 s before the end against a 30 s lag: gain and tau1 trade off
+    r = shooting.fit(log_from_arrays(*_short_plant_log(60)))
+    assert "not_identifiable" in [w for w, _ in r.warnings]
+    assert all(np.isnan(r.stderr[k]) and np.isnan(r.stderr_white[k]) for k in PARAMS)
+    document = to_jsonable(r.to_dict())
+    assert all(document["stderr"][k] is None and document["stderr_gauss_newton"][k] is None for k in PARAMS)
+    assert r.summary().count("± (not determined)") == len(PARAMS)

@@ -24,7 +24,7 @@ from hotrod_nlp.ident.arx import (MIN_REGRESSION_ROWS, REPEATED_POLE_SPLIT, REPE
                                   fit_arx_constrained_data, fit_arx_data, whole_samples)
 from hotrod_nlp.io import require_excitation
 
-__all__ = ["ArxCandidate", "ArxSearch", "search_arx", "search_arx_checked", "step_features",
+__all__ = ["ArxCandidate", "ArxSearch", "search_arx", "search_arx_checked", "detect_gain_sign", "step_features",
            "default_search_ranges", "CONSTRAINED_SEARCH_COUNT", "NO_STEP_GRID", "POINTS_ACROSS_RISE"]
 
 #: Candidates (smallest worksheet ISE) refitted by the QP when no least-squares fit is physical.
@@ -383,6 +383,34 @@ def search_arx_checked(log, T_values=None, d_values=None, *, gain_sign: float = 
     # every candidate's (T, d) fits the log (the grid keeps only those)
     best = fit_arx_data(ArxData.at(log, chosen.T, chosen.d), gain_sign=gain_sign)
     return ArxSearch(best=best, criterion="mse_1s", candidates=candidates, ise_minimiser=by_ise, rule=rule)
+
+
+def detect_gain_sign(log, T_values=None, d_values=None) -> float:
+    """The sign of the static gain the data show: ``-1.0`` for a reverse-acting process, else ``+1.0``.
+
+    The least-squares ARX fits of the grid do not depend on the expected sign (the regression is
+    linear in the PV, so PV -> -PV turns every fit's gain and ambient round and keeps its poles);
+    only which of them are physical does.  The sign is the one whose best physical candidate has
+    the smaller ``mse_1s``; ``+1`` when no candidate of either sign is physical (the search then
+    refits the constrained QP with a positive gain, as before) or on a tie.  ``log`` is checked
+    by the caller (``require_excitation``), as for :func:`search_arx_checked`.
+
+    Parameters
+    ----------
+    log : Log
+    T_values, d_values : iterable of int, optional
+        The grid (default :func:`default_search_ranges`), as for :func:`search_arx`.
+    """
+    T_values, d_values, _ = _search_grid(log, T_values, d_values)
+    cv, pv = np.asarray(log.cv, dtype=float), np.asarray(log.pv, dtype=float)
+    grid = _grid_regressions(cv, pv, T_values, d_values)
+    if grid is None:
+        return 1.0
+    best = {}
+    for sign in (1.0, -1.0):
+        mse = _grid_continuous(cv, pv, float(log.sample_period), grid, sign)[-1]
+        best[sign] = float(np.min(mse[np.isfinite(mse)])) if np.isfinite(mse).any() else np.inf
+    return -1.0 if best[-1.0] < best[1.0] else 1.0
 
 
 def _search_grid(log, T_values, d_values) -> tuple:

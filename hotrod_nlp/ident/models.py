@@ -39,7 +39,7 @@ from typing import Callable, Mapping
 
 from hotrod_nlp.errors import OptionError
 
-__all__ = ["Parameter", "Model", "FOPDT", "SOPDT", "SOPDT3", "MODELS", "get_model", "DEAD_TIME",
+__all__ = ["Parameter", "Model", "FOPDT", "SOPDT", "SOPDT3", "MODELS", "get_model", "DEAD_TIME", "PV_UNIT_POWERS",
            "first_order_lag", "two_lag_rhs", "three_lag_rhs"]
 
 #: Every model has a dead time; the transcription owns it (see module docstring).
@@ -107,6 +107,14 @@ class Model:
     lag_names : tuple of str
         The parameters that are time constants of lags (they set the RK4 step
         count, the lower bound of a lag in the transcription and ``record_short``).
+    pv_affine : bool
+        The right-hand side is equivariant under an affine map of the PV, PV = a + b PV'
+        (states in PV units, each parameter mapped by its unit code, :data:`PV_UNIT_POWERS`):
+        true for linear lags driven by ``gain * u + ambient``, false where a constant in PV
+        units appears (a switch width, a saturation temperature).  The fit then solves such a
+        model in normalised PV units when the PV's offset or scale is extreme (docs/fit.md).
+        Its parameters whose unit moves with the PV have no fixed ``scale``, no default and
+        bounds that the map keeps (0 or infinite; infinite for ``"pv"``).
     """
 
     name: str
@@ -117,6 +125,12 @@ class Model:
     inequalities: Callable | None = None
     description: str = ""
     lag_names: tuple[str, ...] = field(default=())
+    pv_affine: bool = False
+
+    def __post_init__(self):
+        if self.pv_affine:
+            for par in self.parameters:
+                _check_pv_affine(self.name, par)
 
     @property
     def parameter_names(self) -> tuple[str, ...]:
@@ -148,6 +162,23 @@ class Model:
         dead_time = float(known.get(DEAD_TIME, 0.0))
         values[DEAD_TIME] = dead_time if math.isfinite(dead_time) and dead_time > 0 else 0.0
         return values
+
+
+#: How a parameter of each unit code moves under PV = offset + scale * PV': the power of the
+#: scale it carries, and whether it carries the offset (``"pv"``: p = offset + scale * p').
+PV_UNIT_POWERS = {"pv": 1, "pv/cv": 1, "pv/time": 1, "1/pv": -1, "time": 0, "cv": 0, "1": 0}
+
+
+def _check_pv_affine(model_name: str, par: Parameter) -> None:
+    """Refuse (ValueError) a parameter that the affine PV map of a ``pv_affine`` model cannot carry."""
+    if par.unit not in PV_UNIT_POWERS:
+        raise ValueError(f"model {model_name}: pv_affine needs a known unit code for {par.name}, not {par.unit!r}")
+    if PV_UNIT_POWERS[par.unit] == 0:
+        return
+    kept = (-math.inf, math.inf) if par.unit == "pv" else (-math.inf, 0.0, math.inf)
+    if par.scale is not None or par.default is not None or par.lower not in kept or par.upper not in kept:
+        raise ValueError(f"model {model_name}: {par.name} ({par.unit}) has a scale, default or bound in PV units; "
+                         "declare the model pv_affine=False")
 
 
 def first_order_lag(x, target, tau):
@@ -193,6 +224,7 @@ FOPDT = Model(
     rhs=_fopdt_rhs,
     description="first order plus dead time",
     lag_names=("tau1",),
+    pv_affine=True,
 )
 
 SOPDT = Model(
@@ -203,6 +235,7 @@ SOPDT = Model(
     inequalities=lambda p: [p["tau1"] - p["tau2"]],
     description="second order plus dead time (heater lag, sensor lag)",
     lag_names=("tau1", "tau2"),
+    pv_affine=True,
 )
 
 SOPDT3 = Model(
@@ -219,6 +252,7 @@ SOPDT3 = Model(
     inequalities=lambda p: [p["tau1"] - p["tau2"], p["tau2"] - p["tau3"]],
     description="third order plus dead time (heater, sensor and thermowell lags)",
     lag_names=("tau1", "tau2", "tau3"),
+    pv_affine=True,
 )
 
 #: The models of ``hotrod fit --model``, by name.

@@ -66,11 +66,11 @@ from typing import Callable, Mapping
 import casadi as ca
 import numpy as np
 
-from hotrod_nlp.errors import HotrodError, OptionError
+from hotrod_nlp.errors import HotrodError, LogError, OptionError
 from hotrod_nlp.ident import arx_search
-from hotrod_nlp.ident.fit_warnings import PHI_AT_BOUND, FitFacts, fit_warnings, severity
+from hotrod_nlp.ident.fit_warnings import PHI_AT_BOUND, SINGULAR_CONDITION, FitFacts, fit_warnings, severity
 from hotrod_nlp.ident.integrate import delayed_inputs, rk4_piece, substeps_for
-from hotrod_nlp.ident.models import DEAD_TIME, SOPDT, Model
+from hotrod_nlp.ident.models import DEAD_TIME, PV_UNIT_POWERS, SOPDT, Model
 from hotrod_nlp.ident.separable import Element, SeparableNLP
 from hotrod_nlp.io import require_excitation
 
@@ -89,6 +89,11 @@ __all__ = [
     "DEFAULT_MAX_ITER",
     "PROBLEM_CACHE_SIZE",
     "FRACTION_START_MARGIN",
+    "MIN_SAMPLES_PER_PARAMETER",
+    "min_samples",
+    "PvMap",
+    "PV_SPREAD_LIMITS",
+    "PV_OFFSET_RATIO_LIMIT",
 ]
 
 #: The CV between samples: zero-order hold (as a PLC output) or linear interpolation (``fit(hold=...)``).
@@ -130,6 +135,21 @@ SCALE_FLOOR = 1e-8
 #: Floors of the CV span and of the PV scale used in the scaling.
 CV_SPAN_FLOOR = 1e-9
 PV_SCALE_FLOOR = 1e-6
+#: A fit needs at least this many fitted samples (weight > 0) per estimated parameter (the
+#: model's parameters, the dead time and, with ``ic="free"``, the initial states): the
+#: noise variance then has 9 degrees of freedom per parameter, so sigma (and every standard
+#: error) is known to about 1/sqrt(2 dof) = 10 % for the SOPDT's 5 parameters (45 dof), and the
+#: Newey-West bandwidth (at most n/4) still spans several lags.  docs/fit.md says why.
+MIN_SAMPLES_PER_PARAMETER = 10
+#: A ``pv_affine`` model is fitted in normalised PV units (:class:`PvMap`) when the PV's spread
+#: (the larger of half its range and its standard deviation) is outside these limits, or its mean
+#: is more than PV_OFFSET_RATIO_LIMIT spreads away from 0.  Inside them the float64 NLP and its
+#: covariance are accurate as they are (measured, docs/fit.md: standard errors within 3e-9 for
+#: spreads 3e-5 to 3e13 and within 3e-11 for offsets up to 35 spreads; wrong below a spread of
+#: 1e-6, PV_SCALE_FLOOR, and by 1-99 % at 3e4 spreads), and the fit is left untouched, bit for
+#: bit (the Hot Rod: spread 132 degF, mean 2.4 spreads).
+PV_SPREAD_LIMITS = (1e-3, 1e6)
+PV_OFFSET_RATIO_LIMIT = 1e2
 #: IPOPT's wall-time limit per solve is WALL_TIME_BASE + WALL_TIME_PER_SAMPLE * n seconds: a badly
 #: posed extension must end with a status, never hang the caller.
 WALL_TIME_BASE = 60.0
@@ -542,6 +562,66 @@ class _Data:
     ic_scale: float
 
 
+@dataclass(frozen=True)
+class PvMap:
+    """PV = offset + scale * PV': the normalised PV units a fit is solved in (see :func:`fit`).
+
+    ``scale`` is a power of two, so that the scaling itself is exact.  A parameter of unit
+    code ``u`` maps as :data:`hotrod_nlp.ident.models.PV_UNIT_POWERS` says: ``"pv"``:
+    p = offset + scale p'; ``"pv/cv"``, ``"pv/time"``: p = scale p'; ``"1/pv"``: p = p' / scale;
+    ``"time"``, ``"cv"``, ``"1"``: unchanged.  Standard errors scale without the offset.
+    """
+
+    offset: float
+    scale: float
+
+    @classmethod
+    def of(cls, model: Model, pv) -> "PvMap | None":
+        """The map for ``pv`` when ``model`` is ``pv_affine`` and the PV's spread or offset is beyond
+        :data:`PV_SPREAD_LIMITS` / :data:`PV_OFFSET_RATIO_LIMIT`; else None (fit as it is)."""
+        if not model.pv_affine:
+            return None
+        pv = np.asarray(pv, float)
+        with np.errstate(over="ignore", under="ignore"):
+            offset, spread = float(np.mean(pv)), float(max(np.ptp(pv) / 2, np.std(pv)))
+        if not (math.isfinite(offset) and math.isfinite(spread) and spread > 0):
+            return None
+        low, high = PV_SPREAD_LIMITS
+        if low <= spread <= high and abs(offset) <= PV_OFFSET_RATIO_LIMIT * spread:
+            return None
+        return cls(offset, 2.0 ** round(math.log2(spread)))
+
+    def normalise(self, pv) -> np.ndarray:
+        """PV' of ``pv`` (any array in PV units)."""
+        return (np.asarray(pv, float) - self.offset) / self.scale
+
+    def value(self, unit: str, normalised: float) -> float:
+        """A parameter of unit code ``unit`` in the log's units from its normalised value."""
+        value = normalised * self.scale ** PV_UNIT_POWERS[unit]
+        return value + self.offset if unit == "pv" else value
+
+    def normalised_value(self, unit: str, value: float) -> float:
+        """The inverse of :meth:`value`."""
+        return (value - (self.offset if unit == "pv" else 0.0)) / self.scale ** PV_UNIT_POWERS[unit]
+
+    def spread(self, unit: str, normalised_stderr: float) -> float:
+        """A standard error of unit code ``unit`` in the log's units."""
+        return normalised_stderr * self.scale ** PV_UNIT_POWERS[unit]
+
+    def normalised_params(self, model: Model, params: Mapping[str, float]) -> dict:
+        """``params`` (the model's, by name; others such as the dead time kept) in normalised units."""
+        names = set(model.parameter_names)
+        return {k: self.normalised_value(model.parameter(k).unit, v) if k in names else v for k, v in params.items()}
+
+    def physical_covariance(self, model: Model, cov: "_Covariance") -> "_Covariance":
+        """The standard errors and sigma of ``cov`` in the log's units (correlations do not move)."""
+        def units(stderr):
+            return {k: self.spread(model.parameter(k).unit, v) if k in model.parameter_names else v
+                    for k, v in stderr.items()}
+        return replace(cov, stderr=units(cov.stderr), stderr_white=units(cov.stderr_white),
+                       sigma=cov.sigma * self.scale)
+
+
 @dataclass(frozen=True, eq=False)
 class FitResult:
     """A fitted model.
@@ -674,11 +754,27 @@ class FitResult:
         for name in list(self.model.parameter_names) + [DEAD_TIME]:
             se = self.stderr.get(name, float("nan"))
             se_txt = f"± {se:.4g}" if math.isfinite(se) else "± (not determined)"
-            lines.append(f"  {name:>16} = {self.params[name]:.6g} {se_txt}")
-        lines.append(f"  MSE = {self.mse:.6g} (noise sigma ≈ {self.sigma:.4g})")
+            lines.append(f"  {name:>16} = {self.params[name]:.{_significant_digits(self.params[name], se)}g} {se_txt}")
+        underflow = " underflows float64" if self.mse == 0 and self.sigma > 0 else ""
+        lines.append(f"  MSE = {self.mse:.6g}{underflow} (noise sigma ≈ {self.sigma:.4g})")
         for wid, text in self.warnings:
             lines.append(f"  warning [{wid}]: {text}")
         return "\n".join(lines)
+
+
+#: Significant digits of a parameter in the text summary, at least; more when its standard error is
+#: smaller still (an ambient of 1e12 + 76.39 ± 0.12), so the printed value always resolves it.
+SUMMARY_DIGITS = 6
+#: Digits shown beyond the standard error's first, and the most float64 carries.
+_DIGITS_PAST_STDERR, _FLOAT64_DIGITS = 2, 17
+
+
+def _significant_digits(value: float, stderr: float) -> int:
+    """Digits of ``value`` in the text summary: :data:`SUMMARY_DIGITS`, or enough to resolve ``stderr``."""
+    if not (math.isfinite(value) and math.isfinite(stderr) and value != 0 and stderr > 0):
+        return SUMMARY_DIGITS
+    needed = math.floor(math.log10(abs(value))) - math.floor(math.log10(stderr)) + _DIGITS_PAST_STDERR
+    return int(min(max(SUMMARY_DIGITS, needed), _FLOAT64_DIGITS))
 
 
 # ---------------------------------------------------------------------------------------------------
@@ -730,11 +826,13 @@ def _arx_start(log, model: Model) -> dict:
     T_all, d_all, _ = arx_search.default_search_ranges(log)
     T_values = sorted({int(round(v)) for v in np.geomspace(T_all[0], T_all[-1], _START_GRID_POINTS)})
     d_values = sorted({int(round(v)) for v in np.linspace(d_all[0], d_all[-1], _START_GRID_POINTS)})
+    # a reverse-acting process (the PV falls when the CV rises) starts from a negative gain
+    sign = arx_search.detect_gain_sign(log, T_values, d_values)
     try:
-        start = dict(arx_search.search_arx_checked(log, T_values, d_values).best.continuous_start())
+        start = dict(arx_search.search_arx_checked(log, T_values, d_values, gain_sign=sign).best.continuous_start())
     except HotrodError:
         # no physical ARX model on any (T, d): a crude start from the record itself
-        start = _crude_start(log)
+        start = _crude_start(log, sign)
     if "tau3" in model.parameter_names and "tau3" not in start:
         # a third lag starts as a quarter of the ARX's faster lag, which keeps the other three quarters
         start["tau3"] = start["tau2"] / 4
@@ -745,9 +843,10 @@ def _arx_start(log, model: Model) -> dict:
     return start
 
 
-def _crude_start(log) -> dict:
+def _crude_start(log, gain_sign: float = 1.0) -> dict:
     """A start when the ARX search finds nothing physical: lags from the record length, gain and
-    ambient by least squares on the CV passed through those lags."""
+    ambient by least squares on the CV passed through those lags (a gain of the wrong sign
+    ``gain_sign`` starts at ``gain_sign``)."""
     # Imported here, not at the top: scipy.signal costs more start-up than a whole `hotrod fit`
     # needs otherwise, and this path runs only on logs without a physical ARX model.
     from scipy.signal import lfilter
@@ -762,7 +861,7 @@ def _crude_start(log) -> dict:
         filtered = lfilter([1 - a], [1, -a], filtered, zi=[a * filtered[0]])[0]
     A = np.column_stack([filtered, np.ones_like(filtered)])
     gain, ambient = np.linalg.lstsq(A, pv, rcond=None)[0]
-    return {"gain": float(gain) if gain > 0 else 1.0, "tau1": tau1, "tau2": tau2,
+    return {"gain": float(gain) if gain * gain_sign > 0 else gain_sign, "tau1": tau1, "tau2": tau2,
             "dead_time": _CRUDE_DEAD_TIME_SAMPLES * h, "ambient": float(ambient)}
 
 
@@ -966,9 +1065,19 @@ def fit(log, model: Model = SOPDT, *, start: Mapping[str, float] | None = None, 
     """
     require_excitation(log)
     data = _prepare(log, weights)
+    _require_samples(log, model, ic, int(np.count_nonzero(data.weight > 0)), weights is not None)
     n, h = len(data.pv), data.h
     if warm is not None and (warm.model is not model or warm.n != n):
         raise OptionError("warm start needs a fit of the same model on a log of the same length")
+    pv_map, pv_log = PvMap.of(model, data.pv), data.pv
+    if pv_map is not None:
+        # an extreme PV offset or scale: solve in normalised PV units, report in the log's (PvMap)
+        log = log.with_arrays(pv=pv_map.normalise(data.pv))
+        data = _prepare(log, weights)
+        start = None if start is None else pv_map.normalised_params(model, start)
+        if warm is not None:
+            warm = replace(warm, params=pv_map.normalised_params(model, warm.params),
+                           states=pv_map.normalise(warm.states))
     if start is None:
         start = warm.params if warm is not None else _arx_start(log, model)
     values = model.start_values(start)
@@ -999,7 +1108,25 @@ def fit(log, model: Model = SOPDT, *, start: Mapping[str, float] | None = None, 
                       iterations=int(sum(t.stats["iter_count"] for t in tried.values())),
                       seconds=_time.perf_counter() - t_solve, attempts=solves,
                       fallback=RESTART_FALLBACK if solves > len(tried) else None)
-    return _make_result(prob, key, data, log, best, best_m, start_point, info, tried)
+    return _make_result(prob, key, data, log, best, best_m, start_point, info, tried, pv_map, pv_log)
+
+
+def min_samples(model: Model, ic: str = "steady") -> int:
+    """Fewest fitted samples a fit of ``model`` accepts: :data:`MIN_SAMPLES_PER_PARAMETER` per
+    estimated parameter (the model's, the dead time, and the initial states when ``ic="free"``)."""
+    estimated = len(model.parameters) + 1 + (len(model.states) if ic == "free" else 0)
+    return MIN_SAMPLES_PER_PARAMETER * estimated
+
+
+def _require_samples(log, model: Model, ic: str, n_fit: int, weighted: bool) -> None:
+    """Refuse (:class:`LogError`, naming the file and the fix) a fit with too few samples."""
+    need = min_samples(model, ic)
+    if n_fit < need:
+        have = f"{n_fit} weighted samples" if weighted else f"the log has {n_fit}"
+        raise LogError(f"a {model.name} fit estimates {need // MIN_SAMPLES_PER_PARAMETER} parameters and needs "
+                       f"at least {need} samples ({MIN_SAMPLES_PER_PARAMETER} per parameter), {have}",
+                       path=getattr(log, "source", None),
+                       fix=f"use a record of at least {need} samples, or a model with fewer parameters")
 
 
 # ---------------------------------------------------------------------------------------------------
@@ -1086,6 +1213,10 @@ def _covariance(prob, data, w, P, p_scale, at_bound, phi_at_bound, resid, mask) 
             JtJ = J.T @ J
         if not np.all(np.isfinite(JtJ)):
             raise FloatingPointError("non-finite sensitivities")
+        condition = np.linalg.cond(JtJ)
+        # singular (warning not_identifiable): the pseudo-inverse's diagonal is no standard error,
+        # so every one stays "not determined"; its correlations still name the parameters that trade
+        singular = not condition <= SINGULAR_CONDITION
         JtJ_inv = np.linalg.pinv(JtJ, rcond=PINV_RCOND, hermitian=True)
         # plain Gauss-Newton: sigma^2 (J'J)^-1, right for white residuals
         cov_white = JtJ_inv * sigma**2 * np.outer(unit, unit)
@@ -1097,7 +1228,7 @@ def _covariance(prob, data, w, P, p_scale, at_bound, phi_at_bound, resid, mask) 
         se_white = np.sqrt(np.clip(np.diag(cov_white), 0, None))
         label = [names[i] if i < npar else (DEAD_TIME if i == npar else f"x0_{i - npar - 1}") for i in free_q]
         for lab, s_robust, s_white in zip(label, se, se_white):
-            if lab in stderr:
+            if lab in stderr and not singular:
                 stderr[lab] = float(s_robust)
                 stderr_white[lab] = float(s_white)
         with np.errstate(invalid="ignore", divide="ignore"):
@@ -1105,14 +1236,15 @@ def _covariance(prob, data, w, P, p_scale, at_bound, phi_at_bound, resid, mask) 
         keep = [j for j, lab in enumerate(label) if not lab.startswith("x0_")]
         corr = corr[np.ix_(keep, keep)]
         estimated = tuple(label[j] for j in keep)
-        condition = np.linalg.cond(JtJ)
     except Exception as exc:  # a singular sensitivity system: report, never crash
         error = type(exc).__name__
     return _Covariance(stderr, stderr_white, estimated, corr, sigma, condition, error)
 
 
-def _make_result(prob, key, data, log, best: _Solution, m, start: _StartPoint, info, tried) -> FitResult:
-    """The :class:`FitResult` of the solution ``best`` at integer delay ``m``."""
+def _make_result(prob, key, data, log, best: _Solution, m, start: _StartPoint, info, tried,
+                 pv_map: PvMap | None = None, pv_log=None) -> FitResult:
+    """The :class:`FitResult` of the solution ``best`` at integer delay ``m``; with ``pv_map`` the
+    solution is in normalised PV units, and the result in the log's (its PV ``pv_log``)."""
     model, n, nx, npar = prob.model, prob.n, prob.nx, prob.np
     names = model.parameter_names
     w = best.w
@@ -1120,14 +1252,21 @@ def _make_result(prob, key, data, log, best: _Solution, m, start: _StartPoint, i
     pvec = p_tilde * start.p_scale
     X = data.x_offset + data.x_scale * w[npar + 1:].reshape((nx, n), order="F")
     fitted = prob.output(X, pvec)
-    params = {k: float(v) for k, v in zip(names, pvec)}
-    params[DEAD_TIME] = (m + phi) * data.h
     resid = data.pv - fitted
     mask = data.weight > 0
     mse = float(np.sum(data.weight[mask] * resid[mask] ** 2) / np.sum(data.weight[mask]))
     at_bound = _at_bound(p_tilde, start.lower, start.upper)
     phi_at_bound = m == 0 and phi < ZERO_DEAD_TIME_FRACTION
     cov = _covariance(prob, data, w, best.P, start.p_scale, at_bound, phi_at_bound, resid, mask)
+    pv = data.pv
+    if pv_map is not None:
+        # back to the log's units; the MSE may underflow for a tiny PV scale (the summary says so)
+        pvec = np.array([pv_map.value(par.unit, v) for par, v in zip(model.parameters, pvec)])
+        X, fitted = pv_map.offset + pv_map.scale * X, pv_map.offset + pv_map.scale * fitted
+        resid, mse, pv = pv_map.scale * resid, mse * pv_map.scale**2, pv_log
+        cov = pv_map.physical_covariance(model, cov)
+    params = {k: float(v) for k, v in zip(names, pvec)}
+    params[DEAD_TIME] = (m + phi) * data.h
     warnings = fit_warnings(FitFacts(
         model=model, params=params, stderr=cov.stderr, correlation=cov.correlation, estimated=cov.estimated,
         converged=info.success, solver_status=info.status,
@@ -1137,7 +1276,7 @@ def _make_result(prob, key, data, log, best: _Solution, m, start: _StartPoint, i
     search = tuple(sorted((k, v.cost, float(v.w[npar])) for k, v in tried.items()))
     return FitResult(
         model=model, params=params, stderr=cov.stderr, correlation=cov.correlation, estimated=cov.estimated,
-        mse=mse, n=n, residuals=resid, fitted=fitted, time=data.time, cv=data.cv, pv=data.pv, solver=info,
+        mse=mse, n=n, residuals=resid, fitted=fitted, time=data.time, cv=data.cv, pv=pv, solver=info,
         warnings=warnings, hold=prob.hold, ic=prob.ic, sample_period=data.h, integer_delay=m,
         delay_search=search, x0=X[:, 0].copy(), sigma=cov.sigma,
         weights=None if np.all(data.weight == 1) else data.weight, stderr_white=cov.stderr_white, states=X,
