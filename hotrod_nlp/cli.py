@@ -4,22 +4,28 @@ Each subcommand lives in :mod:`hotrod_nlp.commands` as a module with
 ``add_arguments(parser)`` and ``run(args) -> int``; this module only builds the
 parser, imports the chosen subcommand lazily (so ``hotrod fit`` never pays for
 cvxpy or matplotlib), and turns user errors into one line on stderr with exit
-status 2.
+status 2, and an I/O failure during the run (a full disk, stdout on ``/dev/full``)
+into one line with exit status 1.  numpy's RuntimeWarnings (overflow, invalid
+value on extreme data) are counted and reported as one line.
 """
 
 from __future__ import annotations
 
 import argparse
 import importlib
+import os
 import sys
 
 from hotrod_nlp import __version__
 from hotrod_nlp.errors import HotrodError
+from hotrod_nlp.io import numeric_warnings_counted
 
 __all__ = ["main", "COMMANDS", "build_parser"]
 
-#: Exit status of a user error (bad log, bad option), and of Ctrl-C (128 + SIGINT).
+#: Exit status of a user error (bad log, bad option, an output path that cannot be written), of an
+#: I/O failure during the run (a full disk, a stdout that fails), and of Ctrl-C (128 + SIGINT).
 EXIT_USER_ERROR = 2
+EXIT_IO_ERROR = 1
 EXIT_INTERRUPTED = 130
 
 #: subcommand name -> one-line help.  The module is hotrod_nlp.commands.<name>.
@@ -63,25 +69,69 @@ def build_parser(only=None):
     return parser
 
 
+def _discard_stdout():
+    """Point descriptor 1 at /dev/null after stdout failed, so the interpreter's last flush at exit
+    cannot fail again ("Exception ignored ...").  A stdout without a descriptor (a test's capture) is left."""
+    try:
+        fd = sys.stdout.fileno()
+    except (AttributeError, OSError, ValueError):
+        return
+    devnull = os.open(os.devnull, os.O_WRONLY)
+    os.dup2(devnull, fd)
+    os.close(devnull)
+
+
+def _io_error_text(exc: OSError) -> str:
+    """An OSError in one line: what failed and on which file, when the error names one."""
+    what = exc.strerror or str(exc)
+    where = f": {exc.filename}" if exc.filename else " (writing the output)"
+    return " ".join(f"I/O error: {what}{where}".split())
+
+
+def _run(args) -> int:
+    """``args._run(args)`` with every expected failure turned into one stderr line and its exit status."""
+    prefix = f"hotrod {args.command}"
+    try:
+        status = int(args._run(args) or 0)
+        sys.stdout.flush()  # a failing stdout (a full disk) fails here, not in the interpreter's exit
+        return status
+    except HotrodError as exc:
+        print(f"{prefix}: error: {exc}", file=sys.stderr)
+        return EXIT_USER_ERROR
+    except KeyboardInterrupt:
+        print(f"{prefix}: interrupted", file=sys.stderr)
+        return EXIT_INTERRUPTED
+    except BrokenPipeError:
+        _discard_stdout()
+        return 0
+    except OSError as exc:
+        _discard_stdout()
+        print(f"{prefix}: error: {_io_error_text(exc)}", file=sys.stderr)
+        return EXIT_IO_ERROR
+
+
 def main(argv=None) -> int:
     """Run ``hotrod`` with ``argv`` (default ``sys.argv[1:]``); returns the exit status."""
     argv = sys.argv[1:] if argv is None else list(argv)
     chosen = next((a for a in argv if a in COMMANDS), None)
     parser = build_parser(only=chosen)
-    args = parser.parse_args(argv)
+    try:
+        args = parser.parse_args(argv)
+    except SystemExit as exc:  # a bad option (one line already printed), --help or --version
+        return exc.code if isinstance(exc.code, int) else EXIT_USER_ERROR
     if getattr(args, "command", None) is None:
         parser.print_help(sys.stderr)
         return EXIT_USER_ERROR
-    try:
-        return int(args._run(args) or 0)
-    except HotrodError as exc:
-        print(f"hotrod {args.command}: error: {exc}", file=sys.stderr)
+    if sys.stdout is None:  # descriptor 1 closed (``>&-``): nowhere to print the result
+        print(f"hotrod {args.command}: error: standard output is closed (fix: redirect it, e.g. > result.txt "
+              "or > /dev/null)", file=sys.stderr)
         return EXIT_USER_ERROR
-    except KeyboardInterrupt:
-        print(f"hotrod {args.command}: interrupted", file=sys.stderr)
-        return EXIT_INTERRUPTED
-    except BrokenPipeError:
-        return 0
+    with numeric_warnings_counted() as numeric:
+        status = _run(args)
+    line = numeric.line(f"hotrod {args.command}")
+    if line:
+        print(line, file=sys.stderr)
+    return status
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -16,11 +16,14 @@ the independent simulator :mod:`problems.plant`), so each asserted id follows fr
 
 from __future__ import annotations
 
+import errno
 import functools
 import json
 import math
 import os
 import re
+import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -350,21 +353,7 @@ def test_clean_log_has_no_data_warnings(tmp_path, capsys):
     assert doc["params"]["gain"] == pytest.approx(GAIN, rel=0.01)  # analytic truth 3.78, whole-degree PV
 
 
-def test_catalogue_size():
-    # issue 7 target: >= 25 distinct bad-input cases overall (loader catalogue + this pipeline catalogue)
-    import test_faults
-
-    loader = [c[0] for c in test_faults.REFUSED + test_faults.REPAIRED + test_faults.LONG_REFUSED]
-    pipeline = PIPELINE_IDS + ["not_converged"] + [f"outputs_{k}" for k in OUTPUT_CASES]
-    assert len(set(loader + pipeline)) == len(loader) + len(pipeline)
-    assert len(loader) + len(pipeline) >= 25
-
-
 # ---- item 3: outputs written atomically, never over an input ------------------------------------------------
-
-OUTPUT_CASES = ("replaces", "crash_keeps_old", "interrupt_mid_write", "refuses_registered_input",
-                "refuses_protected", "refuses_links", "read_log_registers", "cli_report_over_input")
-
 
 def _leftovers(folder: Path):
     return sorted(p.name for p in folder.iterdir() if p.name.endswith(".tmp"))
@@ -469,3 +458,413 @@ def test_cli_report_refuses_to_write_over_its_input(tmp_path, capsys):
     assert len(lines) == 1 and "input" in lines[0]
     assert path.read_bytes() == before
     assert _leftovers(tmp_path) == []
+
+
+# ---- issue 15: the promises that broke under a hostile test ---------------------------------------------------
+#
+# Each test below asserts the exit status, that no traceback escapes, and that nothing reads as a
+# success where the input cannot support one.  The outcomes are those documented in docs/reliability.md
+# ("Issue 15" in the fault catalogue); test_catalogue_matches_the_docs ties the two together.
+
+ROOT = Path(__file__).resolve().parents[1]
+DOCS = ROOT / "docs" / "reliability.md"
+#: Words that would announce a result on stdout: a fit, a report path, a tuned PID.
+SUCCESS_WORDS = ("converged", "gain", "report", "Kc")
+
+
+def log_pv_frozen_whole():
+    # the sensor is stuck for the whole record while the CV steps 10 -> 80 %: check pv_frozen, severity error
+    t = _t()
+    return t, np.where(t >= STEP_AT, 80.0, 10.0), np.full(N, 150.0)
+
+
+def log_long_gap():
+    # 200 s of the clean step, nothing for 9800 s, then 200 s more: filling the gap would invent 96 %
+    t, cv, pv = log_clean_step()
+    keep = np.r_[0:200, 200:400]
+    time = np.concatenate([t[:200], t[200:400] + 9800.0])
+    return time, cv[keep], pv[keep]
+
+
+def _one_line(err: str) -> str:
+    """The one stderr line of a refusal (progress lines ``[hotrod ...]`` aside)."""
+    lines = [line for line in err.strip().splitlines() if not line.startswith("[hotrod")]
+    assert len(lines) == 1, lines
+    assert "Traceback" not in err
+    return lines[0]
+
+
+def _no_success(out: str):
+    assert not any(word in out for word in SUCCESS_WORDS), out
+
+
+def _hotrod(argv, *, stdout=subprocess.PIPE, shell_suffix=None, cwd=None):
+    """``hotrod ARGV`` in a fresh process: (status, stdout, stderr); file descriptors as the shell gives them."""
+    cmd = [sys.executable, "-c", "import sys; from hotrod_nlp.cli import main; sys.exit(main(sys.argv[1:]))",
+           *map(str, argv)]
+    env = dict(os.environ, PYTHONPATH=str(ROOT))
+    if shell_suffix is not None:  # e.g. ">&-": a closed stdout
+        line = " ".join(f"'{c}'" for c in cmd) + " " + shell_suffix
+        done = subprocess.run(["bash", "-c", line], stderr=subprocess.PIPE, text=True, env=env, cwd=cwd)
+        return done.returncode, "", done.stderr
+    done = subprocess.run(cmd, stdout=stdout, stderr=subprocess.PIPE, text=True, env=env, cwd=cwd)
+    return done.returncode, done.stdout or "", done.stderr
+
+
+def _unwritable_dir(tmp_path) -> Path:
+    """A folder that cannot be written: a read-only one, or (as root, who may write anywhere) one under /sys."""
+    if os.geteuid() == 0:
+        return Path("/sys/hotrod_unwritable/out")
+    folder = tmp_path / "read_only"
+    folder.mkdir()
+    folder.chmod(0o500)
+    return folder / "out"
+
+
+# -- 1. error-level data checks stop every command that fits
+
+FITTING_COMMANDS = [
+    ("fit", ["fit", "{log}"]),
+    ("fit_json", ["fit", "{log}", "--json"]),
+    ("seed", ["seed", "{log}"]),
+    ("arx", ["arx", "{log}", "--auto"]),
+    ("diagnose", ["diagnose", "{log}"]),
+    ("tune", ["tune", "{log}"]),
+    ("report", ["report", "{log}", "-o", "{out}", "--no-diagnose", "--no-validation"]),
+]
+
+
+@pytest.mark.parametrize("name, argv", FITTING_COMMANDS, ids=[c[0] for c in FITTING_COMMANDS])
+def test_error_check_refuses_every_fitting_command(tmp_path, capsys, name, argv):
+    # docs/data.md: pv_frozen over the whole record has severity error ("nothing can be identified")
+    path = _write_log(tmp_path / "frozen.csv", *log_pv_frozen_whole())
+    out_dir = tmp_path / "report"
+    status, out, err = run_cli(capsys, [a.format(log=path, out=out_dir) for a in argv])
+    assert status == 2
+    line = _one_line(err)
+    assert "pv_frozen" in line and str(path) in line and "fix:" in line
+    assert out == ""
+    assert not out_dir.exists()  # refused before any output was made
+
+
+def test_batch_loop_with_an_error_check_is_incomplete(tmp_path):
+    from hotrod_nlp.workflows.batch import LoopSpec, run_batch
+
+    path = _write_log(tmp_path / "frozen.csv", *log_pv_frozen_whole())
+    result = run_batch([LoopSpec(id="frozen", log=str(path))], tmp_path / "out", workers=0, diagnose=False)
+    doc = result.results[0]
+    assert doc["status"] == "incomplete" and doc["fit"] is None and doc["tuning"] is None
+    assert "pv_frozen" in doc["error"] and doc["error_stage"] == "fit"
+    assert [c["id"] for c in doc["checks"]] == ["pv_frozen"]
+
+
+# -- 2. file system and streams: one line, 2 for a bad path given, 1 for an I/O failure during the run
+
+def test_report_on_an_unwritable_folder_is_refused_before_the_work(tmp_path, capsys):
+    path = _write_log(tmp_path / "clean.csv", *log_clean_step())
+    target = _unwritable_dir(tmp_path)
+    status, out, err = run_cli(capsys, ["report", path, "-o", target, "--no-diagnose", "--quiet"])
+    assert status == 2
+    line = _one_line(err)
+    assert "cannot write" in line and str(target) in line and "-o" in line
+    assert "[hotrod report]" not in err and out == ""  # no stage ran
+
+
+def test_report_into_a_path_through_a_file_is_refused(tmp_path, capsys):
+    path = _write_log(tmp_path / "clean.csv", *log_clean_step())
+    (tmp_path / "afile").write_text("not a folder\n")
+    status, out, err = run_cli(capsys, ["report", path, "-o", tmp_path / "afile" / "sub", "--quiet"])
+    assert status == 2
+    assert "afile" in _one_line(err) and "which is a file" in err and out == ""
+
+
+def test_report_out_of_space_leaves_the_old_report_whole(tmp_path, capsys, monkeypatch):
+    # ENOSPC while report.md is written (after the figures): a new folder gets no figure without its report,
+    # and a folder with a previous report keeps it, byte for byte
+    path = _write_log(tmp_path / "clean.csv", *log_clean_step())
+    old_dir = tmp_path / "old"
+
+    def argv(folder):
+        return ["report", path, "-o", folder, "--format", "md", "--no-diagnose", "--no-validation", "--quiet"]
+
+    assert run_cli(capsys, argv(old_dir))[0] == 0
+    before = {p.name: p.read_bytes() for p in old_dir.iterdir()}
+    assert "report.md" in before and "data_model.png" in before
+    real_write = outputs.write_atomic
+
+    def full_disk(target, data, **kw):
+        if Path(target).name.startswith("report."):
+            raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+        return real_write(target, data, **kw)
+
+    monkeypatch.setattr(outputs, "write_atomic", full_disk)
+    for folder in (tmp_path / "new", old_dir):
+        status, out, err = run_cli(capsys, argv(folder))
+        assert status == 1
+        assert "No space left on device" in _one_line(err) and out == ""
+    assert sorted(p.name for p in (tmp_path / "new").iterdir()) == [".hotrod.lock"]
+    assert {p.name: p.read_bytes() for p in old_dir.iterdir()} == before
+
+
+def test_batch_output_equal_to_the_manifest_is_refused(tmp_path, capsys):
+    _write_log(tmp_path / "clean.csv", *log_clean_step())
+    manifest = tmp_path / "m.csv"
+    manifest.write_text("id,log\nclean,clean.csv\n")
+    before = manifest.read_bytes()
+    status, out, err = run_cli(capsys, ["batch", manifest, "-o", manifest, "--workers", "0", "--quiet"])
+    assert status == 2
+    assert "not a folder" in _one_line(err) and out == ""
+    assert manifest.read_bytes() == before
+
+
+def test_batch_on_an_unwritable_folder_is_refused(tmp_path, capsys):
+    _write_log(tmp_path / "clean.csv", *log_clean_step())
+    manifest = tmp_path / "m.csv"
+    manifest.write_text("id,log\nclean,clean.csv\n")
+    target = _unwritable_dir(tmp_path)
+    status, out, err = run_cli(capsys, ["batch", manifest, "-o", target, "--workers", "0", "--quiet"])
+    assert status == 2
+    assert "cannot write" in _one_line(err) and out == ""
+
+
+def test_json_to_a_full_device_is_one_line_exit_1(tmp_path):
+    path = _write_log(tmp_path / "clean.csv", *log_clean_step())
+    with open("/dev/full", "w") as full:
+        for extra in (["--json"], []):
+            status, _, err = _hotrod(["arx", path, "--T", "2", "--d", "4", *extra], stdout=full)
+            assert status == 1, err
+            assert "No space left on device" in _one_line(err)
+            assert "Exception ignored" not in err
+
+
+def test_closed_stdout_is_refused_in_one_line(tmp_path):
+    path = _write_log(tmp_path / "clean.csv", *log_clean_step())
+    status, _, err = _hotrod(["arx", path, "--T", "2", "--d", "4", "--json"], shell_suffix=">&-")
+    assert status == 2
+    assert "standard output is closed" in _one_line(err)
+
+
+# -- 3. option validation: finite, in range, one line naming the option and the range
+
+OPTION_CASES = [
+    ("tune_setpoint_nan", ["tune", "{log}", "--setpoint", "nan"], "--setpoint", "finite number"),
+    ("tune_setpoint_inf", ["tune", "{log}", "--setpoint", "inf"], "--setpoint", "finite number"),
+    ("tune_max_saturated_nan", ["tune", "{log}", "--max-saturated", "nan"], "--max-saturated", ">= 0"),
+    ("tune_pv_quantum_0", ["tune", "{log}", "--pv-quantum", "0"], "--pv-quantum", "> 0"),
+    ("tune_pv_quantum_nan", ["tune", "{log}", "--pv-quantum", "nan"], "--pv-quantum", "> 0"),
+    ("seed_lam_0", ["seed", "{log}", "--lam", "0"], "--lam", "> 0"),
+    ("seed_lam_nan", ["seed", "{log}", "--lam", "nan"], "--lam", "> 0"),
+    ("seed_update_nan", ["seed", "{log}", "--update", "nan"], "--update", "> 0"),
+    ("seed_input_span_0", ["seed", "{log}", "--input-span", "0"], "--input-span", "> 0"),
+    # 400 samples, MIN_REGRESSION_ROWS = 10 decimated rows per T: T at most 40
+    ("arx_T_max_huge", ["arx", "{log}", "--auto", "--T-max", "100000"], "--T-max", "at most 40"),
+    ("diagnose_causes_empty", ["diagnose", "{log}", "--causes", ""], "--causes", "no cause id"),
+    ("arx_top_negative", ["arx", "{log}", "--auto", "--top", "-1"], "--top", ">= 1"),
+    ("split_gaps_without_max_gap", ["fit", "{log}", "--split-gaps"], "--split-gaps", "--max-gap"),
+    ("max_gap_inf", ["fit", "{log}", "--max-gap", "inf"], "--max-gap", "> 0"),
+    ("report_update_0", ["report", "{log}", "-o", "{out}", "--update", "0"], "--update", "> 0"),
+    ("batch_workers_negative", ["batch", "{log}", "-o", "{out}", "--workers", "-1"], "--workers", ">= 0"),
+    ("demo_seed_negative", ["demo", "-o", "{out}", "--seed", "-2"], "--seed", ">= 0"),
+]
+
+
+@pytest.mark.parametrize("name, argv, option, allowed", OPTION_CASES, ids=[c[0] for c in OPTION_CASES])
+def test_bad_option_values_are_one_line(tmp_path, capsys, name, argv, option, allowed):
+    path = _write_log(tmp_path / "clean.csv", *log_clean_step())
+    status, out, err = run_cli(capsys, [a.format(log=path, out=tmp_path / "out") for a in argv])
+    assert status == 2
+    line = _one_line(err)
+    assert option in line and allowed in line, line
+    assert out == "" and not (tmp_path / "out").exists()
+    if name == "split_gaps_without_max_gap":
+        assert "split the record" not in line  # the loader's fix would tell the user to do what they did
+
+
+def test_every_numeric_option_is_validated():
+    # no command may take a bare int/float option: each goes through commands.common.number / integer
+    from hotrod_nlp.cli import COMMANDS, build_parser
+
+    unchecked = []
+    for name in COMMANDS:
+        sub = build_parser(only=name)._subparsers._group_actions[0].choices[name]
+        unchecked += [f"{name} {a.option_strings[0]}" for a in sub._actions if a.type in (int, float)]
+    assert unchecked == []
+
+
+def test_filling_most_of_the_record_is_refused(tmp_path, capsys):
+    from hotrod_nlp.commands.common import MAX_FILLED_FRACTION
+
+    path = _write_log(tmp_path / "gap.csv", *log_long_gap())
+    status, out, err = run_cli(capsys, ["fit", path, "--max-gap", "20000", "--json"])
+    assert status == 2
+    line = _one_line(err)
+    # 9799 of the 10200 grid samples are filled: 96 % of the CV and PV values
+    assert "invented 96%" in line and f"{MAX_FILLED_FRACTION:.0%}" in line and str(path) in line
+    assert out == ""
+    # the fix the message gives: a small --max-gap with --split-gaps keeps a live 200-sample segment, filled nowhere
+    status, out, err = run_cli(capsys, ["fit", path, "--max-gap", "5", "--split-gaps", "--json"])
+    assert status == 0, err
+    doc = load_json(out)
+    assert any("split" in note for note in doc["log_notes"]) and doc["params"]["gain"] == pytest.approx(GAIN, rel=0.02)
+
+
+# -- 4. data checks in the human output and the report
+
+@pytest.mark.parametrize("builder, check", [(log_units_implausible, "units_implausible"),
+                                            (log_step_too_small, "step_too_small"),
+                                            (log_record_too_short, "record_too_short")],
+                         ids=["units_implausible", "step_too_small", "record_too_short"])
+def test_text_fit_prints_the_data_checks_first(tmp_path, capsys, builder, check):
+    path = _write_log(tmp_path / f"{check}.csv", *builder())
+    status, out, _ = run_cli(capsys, ["fit", path, "--quiet"])
+    assert status == 0
+    assert out.splitlines()[0].startswith(f"data check warning [{check}]: ")
+    status, out_json, _ = run_cli(capsys, ["fit", path, "--json"])
+    assert check in warning_ids(load_json(out_json))  # and the JSON keeps them where they were
+
+
+def test_report_shows_the_data_checks(tmp_path, capsys):
+    path = _write_log(tmp_path / "late.csv", *log_record_too_short())
+    status, out, _ = run_cli(capsys, ["report", path, "-o", tmp_path / "r", "--format", "md", "--no-diagnose",
+                                      "--no-validation", "--quiet"])
+    assert status == 0
+    assert out.splitlines()[0].startswith("data check warning [record_too_short]")
+    text = (tmp_path / "r" / "report.md").read_text()
+    overview = text.split("## Overview")[1].split("\n## ")[0]
+    assert "Data check warning [record_too_short]:" in overview
+
+
+# -- 5. stream hygiene
+
+def test_solver_output_never_reaches_stdout(tmp_path):
+    # PV x 1e200: OSQP refuses the data and prints "ERROR in validate_data" on descriptor 1
+    t, cv, pv = log_clean_step()
+    path = _write_log(tmp_path / "huge.csv", t, cv, pv * 1e200)
+    status, out, err = _hotrod(["fit", path, "--json"])
+    assert status == 3  # the fit fails, and says so
+    doc = load_json(out)  # stdout is exactly one JSON document
+    assert doc["solver"]["success"] is False
+    assert "ERROR in" not in out and "Traceback" not in err
+    # numpy's RuntimeWarnings: one summary line, not one line per operation
+    assert "RuntimeWarning" not in err
+    assert len([line for line in err.splitlines() if "numeric warning" in line]) <= 1
+
+
+def test_numeric_warnings_become_one_line():
+    from hotrod_nlp.io import numeric_warnings_counted
+
+    with numeric_warnings_counted() as found:
+        for _ in range(5):
+            np.array([1e308]) * 10.0
+    assert found.count == 5 and "overflow" in found.example
+    assert found.line("hotrod fit").startswith("hotrod fit: warning: 5 numeric warning(s)")
+
+
+# -- 6. optional parts
+
+def test_batch_without_dask_names_the_extra(tmp_path, capsys, monkeypatch):
+    _write_log(tmp_path / "clean.csv", *log_clean_step())
+    manifest = tmp_path / "m.csv"
+    manifest.write_text("id,log\nclean,clean.csv\n")
+    for module in ("dask", "dask.distributed"):
+        monkeypatch.setitem(sys.modules, module, None)  # import raises ImportError, as when not installed
+    status, out, err = run_cli(capsys, ["batch", manifest, "-o", tmp_path / "out", "--workers", "2", "--quiet"])
+    assert status == 2
+    line = _one_line(err)
+    assert "hotrod_nlp[batch]" in line and "--workers 0" in line and out == ""
+
+
+# -- 7. concurrent writers
+
+def test_a_second_writer_is_refused(tmp_path, capsys):
+    path = _write_log(tmp_path / "clean.csv", *log_clean_step())
+    manifest = tmp_path / "m.csv"
+    manifest.write_text("id,log\nclean,clean.csv\n")
+    out_dir = tmp_path / "shared"
+    out_dir.mkdir()
+    with outputs.output_lock(out_dir):  # the first run, still writing
+        for argv in (["report", path, "-o", out_dir, "--no-diagnose", "--no-validation", "--quiet"],
+                     ["batch", manifest, "-o", out_dir, "--workers", "0", "--quiet"]):
+            status, out, err = run_cli(capsys, argv)
+            assert status == 2
+            assert "another hotrod run" in _one_line(err) and out == ""
+    assert sorted(p.name for p in out_dir.iterdir()) == [".hotrod.lock"]  # nothing computed, nothing written
+    status, _, err = run_cli(capsys, ["report", path, "-o", out_dir, "--no-diagnose", "--no-validation", "--quiet"])
+    assert status == 0, err  # the lock is released with the first run
+
+
+# -- 8. the catalogue in docs/reliability.md and the tests that check it
+
+#: case id of a docs/reliability.md pipeline-catalogue row -> the test (``name`` or ``name[param id]``) here.
+CATALOGUE = {
+    **{case: f"test_pipeline_catalogue[{case}]" for case in PIPELINE_IDS},
+    "clean_step": "test_clean_log_has_no_data_warnings",
+    "not_converged": "test_cli_fit_not_converged_exits_3_unless_allowed",
+    "outputs_replace": "test_write_atomic_replaces",
+    "outputs_crash_before_rename": "test_write_atomic_crash_keeps_old_file",
+    "outputs_interrupt_mid_write": "test_write_atomic_interrupt_mid_write_keeps_old_file",
+    "outputs_registered_input": "test_write_atomic_refuses_a_protected_input",
+    "outputs_links": "test_write_atomic_refuses_protected_and_links",
+    "outputs_read_log_registers": "test_a_logs_source_protects_it",
+    "report_over_input": "test_cli_report_refuses_to_write_over_its_input",
+    **{f"error_check_{name}": f"test_error_check_refuses_every_fitting_command[{name}]"
+       for name, _ in FITTING_COMMANDS},
+    "error_check_batch": "test_batch_loop_with_an_error_check_is_incomplete",
+    "report_unwritable": "test_report_on_an_unwritable_folder_is_refused_before_the_work",
+    "report_through_a_file": "test_report_into_a_path_through_a_file_is_refused",
+    "report_disk_full": "test_report_out_of_space_leaves_the_old_report_whole",
+    "batch_out_is_manifest": "test_batch_output_equal_to_the_manifest_is_refused",
+    "batch_unwritable": "test_batch_on_an_unwritable_folder_is_refused",
+    "stdout_full": "test_json_to_a_full_device_is_one_line_exit_1",
+    "stdout_closed": "test_closed_stdout_is_refused_in_one_line",
+    **{f"option_{name}": f"test_bad_option_values_are_one_line[{name}]" for name, *_ in OPTION_CASES},
+    "options_all_validated": "test_every_numeric_option_is_validated",
+    "max_gap_fills_most": "test_filling_most_of_the_record_is_refused",
+    "checks_in_text": "test_text_fit_prints_the_data_checks_first",
+    "checks_in_report": "test_report_shows_the_data_checks",
+    "solver_stdout": "test_solver_output_never_reaches_stdout",
+    "numeric_warnings": "test_numeric_warnings_become_one_line",
+    "batch_without_dask": "test_batch_without_dask_names_the_extra",
+    "second_writer": "test_a_second_writer_is_refused",
+}
+
+#: A case row of the pipeline tables in docs/reliability.md: ``| `case_id` | ...``.
+_DOC_ROW = re.compile(r"^\| `([A-Za-z0-9_]+)` \|", re.MULTILINE)
+
+
+def _pipeline_doc_rows() -> list:
+    """Case ids of the rows under "### Pipeline" and "### Issue 15" of docs/reliability.md (the loader's
+    catalogue is tests/test_faults.py's)."""
+    text = DOCS.read_text(encoding="utf-8")
+    sections = re.split(r"^### ", text, flags=re.MULTILINE)
+    ours = [s for s in sections if s.startswith(("Pipeline", "Issue 15"))]
+    assert len(ours) == 2, "docs/reliability.md lost its pipeline or issue-15 catalogue heading"
+    return [case for s in ours for case in _DOC_ROW.findall(s)]
+
+
+def _collected_test_ids() -> set:
+    """``name`` and ``name[param id]`` of every test function of this module."""
+    ids = set()
+    module = sys.modules[__name__]
+    for name, func in vars(module).items():
+        if not (name.startswith("test_") and callable(func)):
+            continue
+        ids.add(name)
+        for mark in getattr(func, "pytestmark", []):
+            if mark.name == "parametrize":
+                given = mark.kwargs.get("ids")
+                values = mark.args[1]
+                given = given if given is not None else [getattr(v, "id", None) or (v[0] if isinstance(v, tuple) else v)
+                                                         for v in values]
+                ids.update(f"{name}[{i}]" for i in given)
+    return ids
+
+
+def test_catalogue_matches_the_docs():
+    # every documented pipeline case has a test here, and every case tested here is documented
+    rows = _pipeline_doc_rows()
+    assert len(rows) == len(set(rows)), "a case is documented twice"
+    assert sorted(set(rows) - set(CATALOGUE)) == [], "documented without a test"
+    assert sorted(set(CATALOGUE) - set(rows)) == [], "tested but not in docs/reliability.md"
+    tests = _collected_test_ids()
+    assert sorted(t for t in CATALOGUE.values() if t not in tests) == [], "the catalogue names a missing test"

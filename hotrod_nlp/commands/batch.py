@@ -9,8 +9,7 @@ from __future__ import annotations
 
 import os
 
-from hotrod_nlp.commands.common import Progress, add_output_arguments, emit_json
-from hotrod_nlp.errors import OptionError
+from hotrod_nlp.commands.common import Progress, add_output_arguments, emit_json, integer
 from hotrod_nlp.workflows.batch import run_batch
 
 __all__ = ["add_arguments", "run"]
@@ -27,7 +26,7 @@ def add_arguments(parser):
                         help="output folder: loops/<id>.json, summary.csv, summary.html, batch.json")
     parser.add_argument("--scheduler", default=None, metavar="ADDRESS",
                         help="address of a running Dask scheduler (e.g. tcp://host:8786); default: a local cluster")
-    parser.add_argument("--workers", type=int, default=None, metavar="N",
+    parser.add_argument("--workers", type=integer(0), default=None, metavar="N",
                         help="local worker processes (one thread each; default: the number of cores); 0 runs the "
                              "loops one after another in this process")
     parser.add_argument("--no-diagnose", action="store_true",
@@ -39,8 +38,6 @@ def add_arguments(parser):
 def run(args) -> int:
     """Run the batch; print its summary (or its JSON); exit status 0, or 1 when a loop failed."""
     workers = (os.cpu_count() or 1) if args.workers is None else args.workers
-    if workers < 0:
-        raise OptionError(f"--workers {workers}: expected 0 (serial) or a positive number of worker processes")
     progress = Progress(quiet=args.quiet, prefix="hotrod batch")
     result = run_batch(args.manifest, args.out, workers=workers, scheduler=args.scheduler,
                        diagnose=not args.no_diagnose, force=args.force, progress=progress)

@@ -1,15 +1,79 @@
-"""Pieces shared by the subcommands: log-selection options, JSON on stdout, progress."""
+"""Pieces shared by the subcommands: log-selection options, option types, data checks, JSON on stdout, progress."""
 
 from __future__ import annotations
 
+import argparse
 import json
+import math
+import re
 import sys
 
 from hotrod_nlp.diagnosis.checks import check_log
-from hotrod_nlp.io import read_log, to_jsonable
+from hotrod_nlp.errors import LogError, OptionError
+from hotrod_nlp.io import read_log, require_excitation, to_jsonable
 
-__all__ = ["add_log_arguments", "load_log", "emit_json", "Progress", "add_output_arguments",
-           "with_data_warnings"]
+__all__ = ["add_log_arguments", "load_log", "load_checked_log", "emit_json", "Progress", "add_output_arguments",
+           "with_data_warnings", "number", "integer", "refuse_error_checks", "print_checks",
+           "MAX_FILLED_FRACTION"]
+
+#: Largest share of the record's CV and PV values that ``--max-gap`` may invent by filling gaps.
+#: Beyond it the fit would describe the interpolation, not the plant (issue 15: a 3-hour gap
+#: filled made 89 % of a record), so the log is refused.
+MAX_FILLED_FRACTION = 0.25
+#: The loader's note on filled values (hotrod_nlp/io/gaps.py, ``_gap_segments``): its count is the
+#: number of CV and PV values filled.  tests/test_reliability.py fails when the note changes.
+_FILLED_NOTE = re.compile(r"^(\d+) missing sample value\(s\) filled across gaps")
+
+
+def _bound_text(lo, hi, lo_open, hi_open) -> str:
+    """The allowed range in words: ' > 0', ' >= 1', ' from 0 to 100', or '' (any finite value)."""
+    if lo is not None and hi is not None:
+        return f" {'above' if lo_open else 'from'} {lo:g} {'and below' if hi_open else 'to'} {hi:g}"
+    if lo is not None:
+        return f" {'>' if lo_open else '>='} {lo:g}"
+    if hi is not None:
+        return f" {'<' if hi_open else '<='} {hi:g}"
+    return ""
+
+
+def _ranged(convert, kind, lo, hi, lo_open, hi_open):
+    """An argparse ``type=``: ``convert(text)``, finite and within the range, else one-line ArgumentTypeError."""
+    allowed = _bound_text(lo, hi, lo_open, hi_open)
+
+    def parse(text):
+        try:
+            value = convert(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{text!r} is not a {kind} (expected a finite {kind}{allowed})") from None
+        inside = math.isfinite(value) and (lo is None or (value > lo if lo_open else value >= lo)) \
+            and (hi is None or (value < hi if hi_open else value <= hi))
+        if not inside:
+            raise argparse.ArgumentTypeError(f"{text} is out of range (expected a finite {kind}{allowed})")
+        return value
+
+    parse.__name__ = kind  # argparse names the type in its messages
+    return parse
+
+
+def number(lo=None, hi=None, *, lo_open=False, hi_open=False):
+    """An argparse ``type=``: a finite float within [lo, hi] (an open end with ``lo_open`` / ``hi_open``).
+
+    NaN, infinity and a value out of range are refused by argparse as one line, ``hotrod CMD:
+    error: argument --OPT: ...`` naming the allowed range, exit status 2.
+    """
+    return _ranged(float, "number", lo, hi, lo_open, hi_open)
+
+
+def integer(lo=None, hi=None):
+    """An argparse ``type=``: an integer within [lo, hi], refused in one line otherwise (see :func:`number`)."""
+    return _ranged(int, "integer", lo, hi, False, False)
+
+
+#: The option types shared by the commands.
+POSITIVE = number(0.0, lo_open=True)
+NON_NEGATIVE = number(0.0)
+FINITE = number()
+PERCENT = number(0.0, 100.0)
 
 
 def _column(value):
@@ -30,7 +94,7 @@ def add_log_arguments(parser, *, log_required=True):
                         help="controller output column, by name or 0-based index (default: detected)")
     parser.add_argument("--pv", type=_column, default=None, metavar="COL",
                         help="process value column, by name or 0-based index (default: detected)")
-    parser.add_argument("--resample", type=float, default=None, metavar="S",
+    parser.add_argument("--resample", type=POSITIVE, default=None, metavar="S",
                         help="resample a non-uniform log to a period of S seconds (CV by zero-order hold, PV linearly)")
     parser.add_argument("--time-unit", default=None, metavar="UNIT",
                         help="unit of a numeric time column: ms, s, min, h (default: from the header, else s)")
@@ -39,10 +103,11 @@ def add_log_arguments(parser, *, log_required=True):
     parser.add_argument("--mask-bad-cells", action="store_true",
                         help="treat status text / blank / NaN cells as gaps instead of refusing the log")
     parser.add_argument("--mask-sentinels", action="store_true", help="treat 32767 / -32768 as gaps")
-    parser.add_argument("--max-gap", type=float, default=None, metavar="S",
-                        help="fill gaps up to S seconds (PV linearly, CV held)")
+    parser.add_argument("--max-gap", type=POSITIVE, default=None, metavar="S",
+                        help="fill gaps up to S seconds (PV linearly, CV held); a log with more than "
+                             f"{MAX_FILLED_FRACTION:.0%} of its values filled is refused")
     parser.add_argument("--split-gaps", action="store_true",
-                        help="split at longer gaps and keep the longest segment")
+                        help="with --max-gap: split at longer gaps and keep the longest segment")
 
 
 def add_output_arguments(parser):
@@ -55,15 +120,76 @@ def load_log(args):
     """The log ``args.log`` read with the options of :func:`add_log_arguments`.
 
     Its :attr:`~hotrod_nlp.io.Log.source` is ``args.log``: the writers protect it, so no
-    output is written over the input.
+    output is written over the input.  ``--split-gaps`` without ``--max-gap`` is refused (it
+    splits at the gaps longer than ``--max-gap``), and so is a log whose filled values are more
+    than :data:`MAX_FILLED_FRACTION` of the record.
     """
-    return read_log(args.log, time=args.time, cv=args.cv, pv=args.pv, resample=args.resample,
+    if args.split_gaps and args.max_gap is None:
+        raise OptionError("--split-gaps needs --max-gap S: the record is split at gaps longer than S seconds "
+                          "and the shorter ones are filled (fix: add --max-gap S, e.g. twice the sample period)")
+    log = read_log(args.log, time=args.time, cv=args.cv, pv=args.pv, resample=args.resample,
                     time_unit=args.time_unit, decimal=args.decimal, delimiter=args.delimiter,
                     mask_bad_cells=args.mask_bad_cells, mask_sentinels=args.mask_sentinels,
-                    max_gap=args.max_gap, gap="split" if args.split_gaps else "interpolate")
+                    max_gap=args.max_gap, gap="split" if args.split_gaps else "interpolate",
+                    progress=Progress(getattr(args, "quiet", False) or getattr(args, "json", False)))
+    _refuse_invented_record(log, args.max_gap)
+    return log
 
 
-def with_data_warnings(out: dict, log) -> dict:
+def _refuse_invented_record(log, max_gap):
+    """Refuse a log whose gap filling invented more than :data:`MAX_FILLED_FRACTION` of its values."""
+    for note in getattr(log, "notes", ()) or ():
+        found = _FILLED_NOTE.match(note)
+        share = int(found.group(1)) / (2 * log.n) if found else 0.0  # CV and PV values
+        if share > MAX_FILLED_FRACTION:
+            raise LogError(f"filling gaps up to --max-gap {max_gap:g} s invented {share:.0%} of the record's CV "
+                           f"and PV values (more than {MAX_FILLED_FRACTION:.0%}): a fit would describe the "
+                           "interpolation, not the plant", path=log.source,
+                           fix="give a smaller --max-gap with --split-gaps to keep the longest live segment")
+
+
+def load_checked_log(args):
+    """The log of :func:`load_log` and its data checks; refused when a check has severity ``error``.
+
+    Returns
+    -------
+    (Log, tuple of Check)
+
+    Raises
+    ------
+    LogError
+        One line naming the file and the first error-level check (:func:`refuse_error_checks`).
+    """
+    log = load_log(args)
+    checks = tuple(check_log(log))
+    refuse_error_checks(log, checks)
+    return log, checks
+
+
+def refuse_error_checks(log, checks):
+    """Raise :class:`LogError` for the first check of severity ``error``: nothing sound can be fitted.
+
+    A frozen PV, a CV that never moves: a fit would still converge and print numbers that describe
+    no plant (issue 15), so every command that fits stops here with exit status 2.  A CV that
+    never moves is refused first by :func:`hotrod_nlp.io.require_excitation`, whose line names the
+    CV column.
+    """
+    require_excitation(log)
+    for check in checks:
+        if check.severity == "error":
+            raise LogError(f"data check {check.id} (error): {check.text}", path=log.source,
+                           fix="check the CV and PV columns and the sensor, or use a record where the PV "
+                               "responds to a CV change")
+
+
+def print_checks(checks, stream=None):
+    """The data checks as lines ``data check warning [id]: text`` at the top of a command's text output."""
+    stream = sys.stdout if stream is None else stream
+    for check in checks:
+        print(f"data check {check.severity} [{check.id}]: {check.text}", file=stream)
+
+
+def with_data_warnings(out: dict, log, checks=None) -> dict:
     """Add the data checks of :func:`hotrod_nlp.diagnosis.checks.check_log` to ``out["warnings"]``.
 
     Every entry of the ``warnings`` list has the keys ``id``, ``severity`` and ``text``
@@ -72,7 +198,7 @@ def with_data_warnings(out: dict, log) -> dict:
     """
     warnings = [dict(w, severity=w.get("severity", "warning")) for w in out.get("warnings", [])
                 if isinstance(w, dict)]
-    warnings += [c.to_dict() for c in check_log(log)]
+    warnings += [c.to_dict() for c in (check_log(log) if checks is None else checks)]
     out = dict(out)
     out["warnings"] = warnings
     out["log_notes"] = list(getattr(log, "notes", ()) or ())

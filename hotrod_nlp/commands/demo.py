@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import time as _time
 
-from hotrod_nlp.commands.common import Progress, emit_json
+from hotrod_nlp.commands.common import Progress, emit_json, integer, print_checks
 from hotrod_nlp.commands.report import add_report_arguments, run_report
 from problems.plant import EFFECT_PARAMETER, demo_log
 
@@ -27,7 +27,7 @@ _ROUND_OFF = 1e-12
 
 def add_arguments(parser):
     """--seed, then the report options of ``hotrod report`` (-o defaults to :data:`DEFAULT_DIR`)."""
-    parser.add_argument("--seed", type=int, default=0, help="noise seed of the virtual hot rod (default 0)")
+    parser.add_argument("--seed", type=integer(0), default=0, help="noise seed of the virtual hot rod (default 0)")
     add_report_arguments(parser, default_dir=DEFAULT_DIR)
 
 
@@ -105,7 +105,8 @@ def _text(s) -> str:
 
 
 def run(args) -> int:
-    """Simulate the virtual hot rod, run the pipeline, write the report; print the summary (or its JSON)."""
+    """Simulate the virtual hot rod, run the pipeline, write the report; print its data checks and the
+    summary (or its JSON)."""
     t0 = _time.perf_counter()
     progress = Progress(quiet=args.quiet or args.json, prefix="hotrod demo")
     progress("simulating the virtual hot rod")
@@ -115,5 +116,6 @@ def run(args) -> int:
     if args.json:
         emit_json(summary)
     else:
+        print_checks(analysis.checks)
         print(_text(summary))
     return 0

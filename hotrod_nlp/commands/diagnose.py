@@ -2,8 +2,8 @@
 
 from __future__ import annotations
 
-from hotrod_nlp.commands.common import (Progress, add_log_arguments, add_output_arguments, emit_json, load_log,
-                                        with_data_warnings)
+from hotrod_nlp.commands.common import (integer, Progress, add_log_arguments, add_output_arguments, emit_json,
+                                        load_checked_log, print_checks, with_data_warnings)
 from hotrod_nlp.diagnosis.causes import cause_ids
 from hotrod_nlp.diagnosis.diagnose import MAX_FITS, diagnose
 from hotrod_nlp.errors import OptionError
@@ -15,6 +15,9 @@ def _causes(text):
     """The cause ids of ``--causes`` (comma-separated), refused when one is not a registered cause."""
     ids = [c.strip() for c in text.split(",") if c.strip()]
     known = cause_ids()
+    if not ids:
+        raise OptionError(f"--causes {text!r}: no cause id given (fix: name one or more of {', '.join(known)}, "
+                          "comma-separated, or leave the option out for all)")
     bad = [c for c in ids if c not in known]
     if bad:
         raise OptionError(f"--causes: unknown cause id(s) {', '.join(bad)}; choose from {', '.join(known)}")
@@ -26,7 +29,7 @@ def add_arguments(parser):
     add_log_arguments(parser)
     parser.add_argument("--causes", default=",".join(cause_ids()), metavar="ID[,ID...]",
                         help="comma-separated cause ids to consider (default all: " + ", ".join(cause_ids()) + ")")
-    parser.add_argument("--max-fits", type=int, default=MAX_FITS, metavar="K",
+    parser.add_argument("--max-fits", type=integer(1), default=MAX_FITS, metavar="K",
                         help=f"fit the K best-ranked candidates fully (default {MAX_FITS})")
     add_output_arguments(parser)
 
@@ -34,13 +37,12 @@ def add_arguments(parser):
 def run(args) -> int:
     """Diagnose the log; print the diagnosis (or its JSON with the data checks); exit status 0."""
     causes = _causes(args.causes)
-    if args.max_fits < 1:
-        raise OptionError("--max-fits must be at least 1")
-    log = load_log(args)
+    log, checks = load_checked_log(args)
     progress = Progress(quiet=args.quiet, prefix="hotrod diagnose")
     result = diagnose(log, causes=causes, progress=progress, max_fits=args.max_fits)
     if args.json:
-        emit_json(with_data_warnings(result.to_dict(), log))
+        emit_json(with_data_warnings(result.to_dict(), log, checks))
     else:
+        print_checks(checks)
         print(result.summary())
     return 0

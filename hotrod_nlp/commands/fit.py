@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import sys
 
-from hotrod_nlp.commands.common import (Progress, add_log_arguments, add_output_arguments, emit_json, load_log,
-                                        with_data_warnings)
+from hotrod_nlp.commands.common import (Progress, add_log_arguments, add_output_arguments, emit_json,
+                                        load_checked_log, print_checks, with_data_warnings)
 from hotrod_nlp.ident import shooting
 from hotrod_nlp.ident.models import MODELS, get_model
 
@@ -28,13 +28,14 @@ def add_arguments(parser):
 
 def run(args) -> int:
     """Fit the model; print the fit (or its JSON with the data checks); exit status 0, or 3 when IPOPT
-    did not converge (unless --allow-failure)."""
-    log = load_log(args)
+    did not converge (unless --allow-failure).  A log with an error-level data check is refused (exit 2)."""
+    log, checks = load_checked_log(args)
     progress = Progress(quiet=args.quiet or args.json)
     result = shooting.fit(log, get_model(args.model), hold=args.hold, ic=args.ic, progress=progress)
     if args.json:
-        emit_json(with_data_warnings(result.to_dict(), log))
+        emit_json(with_data_warnings(result.to_dict(), log, checks))
     else:
+        print_checks(checks)
         print(result.summary())
     if not result.success and not args.allow_failure:
         print(f"hotrod fit: the solver did not converge ({result.solver.status}); pass --allow-failure to accept",

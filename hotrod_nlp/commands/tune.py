@@ -7,8 +7,8 @@ error (bad log or option, failed fit).
 
 from __future__ import annotations
 
-from hotrod_nlp.commands.common import (Progress, add_log_arguments, add_output_arguments, emit_json, load_log,
-                                        with_data_warnings)
+from hotrod_nlp.commands.common import (FINITE, NON_NEGATIVE, POSITIVE, number, Progress, add_log_arguments, add_output_arguments, emit_json,
+                                        load_checked_log, print_checks, with_data_warnings)
 from hotrod_nlp.errors import FitError, OptionError
 from hotrod_nlp.ident import shooting
 from hotrod_nlp.ident.models import MODELS, get_model
@@ -24,25 +24,25 @@ __all__ = ["add_arguments", "run"]
 def add_arguments(parser):
     add_log_arguments(parser)
     parser.add_argument("--model", default="sopdt", choices=sorted(MODELS), help="model to fit and tune on (default sopdt)")
-    parser.add_argument("--setpoint", type=float, default=None, metavar="SP",
+    parser.add_argument("--setpoint", type=FINITE, default=None, metavar="SP",
                         help="target of the setpoint step (default: initial PV + half the PV range of the log, "
                              "rounded; 250 for the Hot Rod)")
-    parser.add_argument("--start-pv", type=float, default=None, metavar="PV",
+    parser.add_argument("--start-pv", type=FINITE, default=None, metavar="PV",
                         help="start of the setpoint step (default: the log's initial steady PV)")
-    parser.add_argument("--cv-limits", type=float, nargs=2, default=DEFAULT_CV_LIMITS, metavar=("LO", "HI"),
+    parser.add_argument("--cv-limits", type=FINITE, nargs=2, default=DEFAULT_CV_LIMITS, metavar=("LO", "HI"),
                         help="CV clamp in %% (default {:g} {:g})".format(*DEFAULT_CV_LIMITS))
-    parser.add_argument("--update", type=float, default=1.0, metavar="S", help="PID update period in seconds (default 1)")
+    parser.add_argument("--update", type=POSITIVE, default=1.0, metavar="S", help="PID update period in seconds (default 1)")
     parser.add_argument("--objective", choices=tuple(OBJECTIVES), default=DEFAULT_OBJECTIVE,
                         help=f"criterion to minimise (default {DEFAULT_OBJECTIVE})")
-    parser.add_argument("--max-overshoot", type=float, default=DEFAULT_MAX_OVERSHOOT_PCT, metavar="PCT",
+    parser.add_argument("--max-overshoot", type=NON_NEGATIVE, default=DEFAULT_MAX_OVERSHOOT_PCT, metavar="PCT",
                         help=f"overshoot limit, %% of the step (default {DEFAULT_MAX_OVERSHOOT_PCT:g})")
-    parser.add_argument("--max-saturated", type=float, default=DEFAULT_MAX_SATURATED_S, metavar="S",
+    parser.add_argument("--max-saturated", type=NON_NEGATIVE, default=DEFAULT_MAX_SATURATED_S, metavar="S",
                         help=f"seconds the CV may sit at a limit (default {DEFAULT_MAX_SATURATED_S:g})")
-    parser.add_argument("--ms-max", type=float, default=DEFAULT_MS_MAX, metavar="MS",
+    parser.add_argument("--ms-max", type=number(1.0, lo_open=True), default=DEFAULT_MS_MAX, metavar="MS",
                         help=f"maximum sensitivity limit (default {DEFAULT_MS_MAX:g})")
-    parser.add_argument("--pv-quantum", type=float, default=None, metavar="Q",
+    parser.add_argument("--pv-quantum", type=POSITIVE, default=None, metavar="Q",
                         help="round the PV the PID reads to this step (e.g. 1 for whole degrees; default none)")
-    parser.add_argument("--pv-span", type=float, default=WORKSHEET_PV_SPAN, metavar="SPAN",
+    parser.add_argument("--pv-span", type=POSITIVE, default=WORKSHEET_PV_SPAN, metavar="SPAN",
                         help="PV span of the PLC input scaling, PV units per full scale "
                              f"(default {WORKSHEET_PV_SPAN:g}, the worksheet's)")
     add_output_arguments(parser)
@@ -50,14 +50,10 @@ def add_arguments(parser):
 
 def run(args) -> int:
     progress = Progress(args.quiet or args.json)
-    if not args.update > 0:
-        raise OptionError(f"--update must be > 0 seconds, not {args.update:g}")
-    if args.max_saturated < 0 or args.max_overshoot < 0 or not args.ms_max > 1:
-        raise OptionError("--max-saturated and --max-overshoot must be >= 0 and --ms-max > 1")
     lo, hi = args.cv_limits
     if not lo < hi:
         raise OptionError(f"--cv-limits needs LO < HI, got {lo:g} {hi:g}")
-    log = load_log(args)
+    log, checks = load_checked_log(args)
     unit = (log.units or {}).get("time") or "s"
     if not is_time_unit(unit):
         raise OptionError(f"time unit {unit!r} of {log.source} is not one of {', '.join(SECONDS_PER_UNIT)}")
@@ -86,8 +82,9 @@ def run(args) -> int:
         out = result.to_dict()
         out["plc"] = plc
         out["model"] = {"name": model.name, "params": fit.params, "time_unit": unit}
-        emit_json(with_data_warnings(out, log))
+        emit_json(with_data_warnings(out, log, checks))
     else:
+        print_checks(checks)
         print(fit.summary())
         print(result.summary())
         for line in plc_lines(plc):

@@ -54,7 +54,7 @@ from importlib.metadata import PackageNotFoundError, version
 import numpy as np
 
 from hotrod_nlp.errors import FitError, LogError, OptionError
-from hotrod_nlp.io import require_excitation, require_rows
+from hotrod_nlp.io import require_excitation, require_rows, solver_output_to_stderr
 from hotrod_nlp.io.units import seconds_per
 
 __all__ = [
@@ -624,8 +624,9 @@ def fit_arx_constrained_data(data: ArxData, *, ambient_bounds=None, gain_sign: f
         cut = th[1] >= a1_star * a1_star / 4.0 - a1_star * th[0] / 2.0
         prob = cp.Problem(objective, cons + [cut])
         try:
-            prob.solve(solver=cp.OSQP, eps_abs=_QP_TOLERANCE, eps_rel=_QP_TOLERANCE, max_iter=_QP_MAX_ITER,
-                       **_osqp_polish())
+            with solver_output_to_stderr():  # OSQP prints on descriptor 1: keep stdout for the command's output
+                prob.solve(solver=cp.OSQP, eps_abs=_QP_TOLERANCE, eps_rel=_QP_TOLERANCE, max_iter=_QP_MAX_ITER,
+                           **_osqp_polish())
         except cp.error.SolverError as exc:
             status = f"solver error: {exc}"
             break

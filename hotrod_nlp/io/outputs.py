@@ -8,8 +8,12 @@ inputs (``protect``) is refused; there is no global record of what was read.
 
 from __future__ import annotations
 
+import contextlib
+import errno
+import fcntl
 import math
 import os
+import shutil
 import tempfile
 from dataclasses import dataclass
 from pathlib import Path
@@ -18,7 +22,13 @@ import numpy as np
 
 from hotrod_nlp.errors import OptionError
 
-__all__ = ["write_atomic", "ProtectedFiles", "same_file", "to_jsonable"]
+__all__ = ["write_atomic", "ProtectedFiles", "same_file", "to_jsonable", "check_output_dir", "output_lock",
+           "staged_files", "LOCK_NAME"]
+
+#: The advisory lock file a run takes in its output folder (:func:`output_lock`).
+LOCK_NAME = ".hotrod.lock"
+#: Prefix of the staging folder of :func:`staged_files` inside the output folder.
+_STAGING_PREFIX = ".hotrod-staging."
 
 
 def same_file(a, b) -> bool:
@@ -169,3 +179,103 @@ def to_jsonable(obj):
     if hasattr(obj, "to_dict"):
         return to_jsonable(obj.to_dict())
     return str(obj)
+
+
+def check_output_dir(out_dir, option: str = "-o") -> Path:
+    """Refuse, before any work, an output folder that cannot be created or written; returns it as a Path.
+
+    The folder is created when missing (with its parents), and a probe file is created and
+    removed in it, so a read-only folder, a read-only file system or a path through a file
+    (``-o afile/sub``) is refused now, not after the work.
+
+    Raises
+    ------
+    OptionError
+        One line naming ``option``, the path, what is wrong and the fix.
+    """
+    out_dir = Path(out_dir)
+    fix = f"(fix: choose another {option} DIR)"
+    for parent in (out_dir, *out_dir.parents):
+        if parent.exists():
+            if not parent.is_dir():
+                what = "exists and is not a folder" if parent == out_dir else f"is inside {parent}, which is a file"
+                raise OptionError(f"{option} {out_dir}: {what} {fix}")
+            break
+    try:
+        out_dir.mkdir(parents=True, exist_ok=True)
+        with tempfile.TemporaryFile(prefix=".hotrod-probe.", dir=out_dir):
+            pass
+    except OSError as exc:
+        raise OptionError(f"{option} {out_dir}: cannot write there: {exc.strerror or exc} {fix}") from None
+    return out_dir
+
+
+@contextlib.contextmanager
+def output_lock(out_dir, option: str = "-o"):
+    """Hold an advisory lock (``fcntl.flock`` on ``out_dir/.hotrod.lock``) for the block.
+
+    A second run writing into the same folder is refused at once instead of computing
+    everything and overwriting the first run's files.  The lock is released when the block
+    ends or the process dies; the lock file stays (it is empty).
+
+    Raises
+    ------
+    OptionError
+        When another process holds the lock.
+    """
+    path = Path(out_dir) / LOCK_NAME
+    try:
+        fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o666 & ~_umask())
+    except OSError as exc:
+        raise OptionError(f"{option} {out_dir}: cannot create the lock file {path}: {exc.strerror or exc} "
+                          f"(fix: choose another {option} DIR)") from None
+    try:
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError as exc:
+            if exc.errno not in (errno.EWOULDBLOCK, errno.EAGAIN, errno.EACCES):
+                raise
+            raise OptionError(f"{option} {out_dir}: another hotrod run is writing there (it holds {path}) "
+                              f"(fix: wait for it to finish, or choose another {option} DIR)") from None
+        yield path
+    finally:
+        os.close(fd)  # closing the descriptor releases the lock
+
+
+@contextlib.contextmanager
+def staged_files(out_dir, *, protect=()):
+    """Write a set of files into a staging folder inside ``out_dir`` and move them into place at the end.
+
+    Yields a function ``stage(name, data) -> final path`` that writes ``data`` atomically
+    (:func:`write_atomic`) to ``out_dir/.hotrod-staging.XXXX/name``.  When the block ends
+    normally every staged file is renamed to ``out_dir/name`` in the order staged
+    (``os.replace``: atomic per file, and no space is needed), so the last one staged (the
+    report that links the others) appears last.  When the block raises (a full disk, an
+    interrupt), the staging folder is removed and ``out_dir`` is as it was.
+
+    Raises
+    ------
+    OptionError
+        When a final path is in ``protect`` (checked before anything is written).
+    """
+    out_dir = Path(out_dir)
+    protected = ProtectedFiles.of(protect)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    staging = Path(tempfile.mkdtemp(prefix=_STAGING_PREFIX, dir=out_dir))
+    staged = []
+
+    def stage(name, data):
+        final = out_dir / name
+        if final in protected:
+            raise OptionError(f"refusing to write {final}: it is an input of this run (choose another output path)")
+        write_atomic(staging / name, data, protect=protected)
+        staged.append(name)
+        return final
+
+    try:
+        yield stage
+        for name in staged:
+            os.chmod(staging / name, _mode_for(out_dir / name))  # an existing file's mode is kept
+            os.replace(staging / name, out_dir / name)
+    finally:
+        shutil.rmtree(staging, ignore_errors=True)

@@ -15,7 +15,7 @@ from pathlib import Path
 from typing import Callable
 
 from hotrod_nlp.errors import OptionError
-from hotrod_nlp.io import write_atomic
+from hotrod_nlp.io import check_output_dir, staged_files
 from hotrod_nlp.report.figures import make_figures
 from hotrod_nlp.report.render import render_html, render_md
 from hotrod_nlp.report.sections import SECTIONS, missing_note
@@ -51,13 +51,14 @@ class Report:
 
 
 def check_output(out_dir, format: str = "html") -> Path:
-    """Refuse a bad output folder or format before any work is done; returns the folder as a Path."""
+    """Refuse a bad output folder or format before any work is done; returns the folder as a Path.
+
+    The folder is created if needed and must be writable
+    (:func:`hotrod_nlp.io.check_output_dir`: a path through a file, a read-only folder).
+    """
     if format not in FORMATS:
         raise OptionError(f"unknown report format {format!r} (fix: --format html or --format md)")
-    out_dir = Path(out_dir)
-    if out_dir.exists() and not out_dir.is_dir():
-        raise OptionError(f"{out_dir} exists and is not a folder (fix: choose another -o DIR)")
-    return out_dir
+    return check_output_dir(out_dir, "-o")
 
 
 def write_report(analysis, out_dir, *, format: str = "html", title: str | None = None,
@@ -69,7 +70,10 @@ def write_report(analysis, out_dir, *, format: str = "html", title: str | None =
     ----------
     analysis : hotrod_nlp.workflows.pipeline.Analysis
     out_dir : path
-        Created if needed; files in it are replaced atomically.
+        Created if needed.  Every file is written into a staging folder inside it and the set is
+        moved into place at the end, the report last (:func:`hotrod_nlp.io.staged_files`): a
+        run that fails midway (a full disk) leaves the folder as it was, never figures
+        without their report.
     format : {"html", "md"}
         HTML embeds the figures (self-contained); markdown links the PNGs.
     title : str, optional
@@ -90,15 +94,14 @@ def write_report(analysis, out_dir, *, format: str = "html", title: str | None =
     title = title or f"hotrod report: {Path(str(analysis.log.source)).name}"
     if figures is None:
         figures = make_figures(analysis, progress=progress, validation=validation)
-    paths = []
-    for fig in figures:
-        paths.append(str(write_atomic(out_dir / fig.filename, fig.png, protect=inputs)))
     tables = make_tables(analysis)
     if format == "html":
         text = render_html(analysis, figures, tables, title)
     else:
         text = render_md(analysis, figures, tables, title)
-    path = write_atomic(out_dir / f"report.{format}", text, protect=inputs)
+    with staged_files(out_dir, protect=inputs) as stage:
+        paths = [str(stage(fig.filename, fig.png)) for fig in figures]
+        path = stage(f"report.{format}", text)
     notes = tuple(m for m in (missing_note(analysis, s) for s in SECTIONS) if m)
     return Report(path=str(path), figures=tuple(paths), format=format, sections=SECTIONS,
                   notes=tuple(dict.fromkeys(notes)))

@@ -46,7 +46,7 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 
 from hotrod_nlp.errors import OptionError
-from hotrod_nlp.io import ProtectedFiles, write_atomic
+from hotrod_nlp.io import ProtectedFiles, check_output_dir, output_lock, write_atomic
 from hotrod_nlp.workflows.attention import ATTENTION_LABELS, attention
 from hotrod_nlp.workflows.loop import (RESULT_FORMAT, base_document, file_sha256, finish_document, loop_hash,
                                        one_line, run_loop)
@@ -187,11 +187,11 @@ def _lost_worker_document(spec, run_id, exc) -> dict:
 
 def _run_dask(specs, run_id, workers, scheduler, on_result):
     """Run ``specs`` as Dask tasks; ``on_result(doc)`` for each as it finishes (in this process)."""
-    # lazy: Dask is an optional extra (see _dask_client)
-    from dask.distributed import as_completed
-
-    client, cluster = _dask_client(workers, scheduler)
+    client, cluster = _dask_client(workers, scheduler)  # refuses in one line when Dask is not installed
     try:
+        # lazy: Dask is an optional extra (see _dask_client, which imported it already)
+        from dask.distributed import as_completed
+
         client.run(_warm_up)
         futures = {}
         for spec in specs:
@@ -281,15 +281,28 @@ def run_batch(manifest, out_dir, *, workers: int = 2, scheduler: str | None = No
     Returns
     -------
     BatchResult
+
+    Raises
+    ------
+    OptionError
+        Before any loop runs: an output folder that is a file (the manifest, say), that cannot be
+        created or written, or that another run holds (an advisory lock, ``DIR/.hotrod.lock``, is
+        taken for the whole run).
     """
     t_start = _time.perf_counter()
-    say = progress or (lambda message: None)
     specs = tuple(read_manifest(manifest) if isinstance(manifest, (str, os.PathLike)) else manifest)
     specs = tuple(s if s.diagnose is not None else replace(s, diagnose=bool(diagnose)) for s in specs)
     out_dir = Path(out_dir)
     inputs = _refuse_overwriting_inputs(out_dir, specs, manifest)
+    check_output_dir(out_dir, "-o")
+    with output_lock(out_dir, "-o"):
+        return _run_locked(specs, out_dir, inputs, workers=workers, scheduler=scheduler, force=force,
+                           say=progress or (lambda message: None), run_id=run_id or _new_run_id(), t_start=t_start)
+
+
+def _run_locked(specs, out_dir, inputs, *, workers, scheduler, force, say, run_id, t_start) -> BatchResult:
+    """The batch in its locked output folder: skip unchanged loops, run the others, write the summary."""
     loops_dir = _loops_dir(out_dir)
-    run_id = run_id or _new_run_id()
 
     docs, todo, skipped = _split_unchanged(specs, loops_dir, force)
     where = scheduler or (f"{workers} local worker processes" if workers else "serially")

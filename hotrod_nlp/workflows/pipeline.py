@@ -32,7 +32,7 @@ from __future__ import annotations
 import time as _time
 from dataclasses import dataclass, field
 
-from hotrod_nlp.diagnosis import checks
+from hotrod_nlp.diagnosis import checks as checks_mod
 from hotrod_nlp.diagnosis import diagnose as diagnose_mod
 from hotrod_nlp.diagnosis import causes
 from hotrod_nlp.errors import HotrodError
@@ -45,7 +45,7 @@ from hotrod_nlp.tuning.scenario import default_targets
 from hotrod_nlp.tuning.tune import tune_lambda
 from hotrod_nlp.workflows import worksheet
 
-__all__ = ["Analysis", "analyse", "STAGES"]
+__all__ = ["Analysis", "analyse", "STAGES", "error_check_reason"]
 
 #: The stages whose results an :class:`Analysis` keeps, in the order they run.
 STAGES = ("seed", "arx", "fit", "diagnosis", "tuning")
@@ -112,6 +112,18 @@ class Analysis:
         return "\n\n".join(parts)
 
 
+def error_check_reason(found) -> str | None:
+    """Why nothing may be fitted: the first data check of severity ``error`` in ``found``, in one line, or None.
+
+    A frozen PV or a CV that never moves still gives a converged fit whose numbers describe no
+    plant (issue 15), so the pipeline stops before the seed, the ARX search and the fit.
+    """
+    for check in found:
+        if check.severity == "error":
+            return f"data check {check.id} (error): {check.text}; nothing was fitted"
+    return None
+
+
 class _Stages:
     """Runs the stages one by one, keeping each one's wall time and, for a user error, its reason."""
 
@@ -132,7 +144,7 @@ class _Stages:
 
 
 def analyse(log, *, model=None, seed=True, diagnose=True, tune=True, setpoint=None, start_pv=None,
-            cv_limits=(0.0, 100.0), update=1.0, max_fits=None, progress=None) -> Analysis:
+            cv_limits=(0.0, 100.0), update=1.0, max_fits=None, progress=None, checks=None) -> Analysis:
     """Run every stage on ``log`` (see the module docstring for how failures are kept).
 
     Parameters
@@ -153,6 +165,10 @@ def analyse(log, *, model=None, seed=True, diagnose=True, tune=True, setpoint=No
         diagnosis module's own default).
     progress : callable, optional
         Receives one line per stage.
+    checks : tuple of Check, optional
+        The data checks of ``log`` when the caller already ran them (default: run here).  When one
+        has severity ``error`` (:func:`error_check_reason`) no stage runs: ``errors["fit"]`` says
+        why, and the Analysis holds only the log and its checks.
 
     Returns
     -------
@@ -162,7 +178,12 @@ def analyse(log, *, model=None, seed=True, diagnose=True, tune=True, setpoint=No
     say = progress or (lambda message: None)
     stages = _Stages()
     out: dict = {}
-    out["checks"] = stages.run("checks", lambda: tuple(checks.check_log(log))) or ()
+    out["checks"] = stages.run("checks", lambda: tuple(checks_mod.check_log(log) if checks is None else checks)) \
+        or ()
+    refused = error_check_reason(out["checks"])
+    if refused:
+        stages.errors["fit"] = refused
+        return Analysis(log=log, errors=stages.errors, seconds=stages.seconds, **out)
     if seed:
         say("seed worksheet method (T = 19, d = 12)")
         out["seed"] = stages.run("seed", lambda: worksheet.seed_worksheet(log))
