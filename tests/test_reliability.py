@@ -606,6 +606,20 @@ def test_report_out_of_space_leaves_the_old_report_whole(tmp_path, capsys, monke
     assert {p.name: p.read_bytes() for p in old_dir.iterdir()} == before
 
 
+def test_a_killed_reports_staging_folder_is_removed(tmp_path, capsys):
+    # a run killed between staging and moving leaves .hotrod-staging.XXXX; the next run (holding the lock) removes it
+    path = _write_log(tmp_path / "clean.csv", *log_clean_step())
+    out_dir = tmp_path / "rep"
+    stale = out_dir / ".hotrod-staging.killed"
+    stale.mkdir(parents=True)
+    (stale / "data_model.png").write_bytes(b"half a figure")
+    status, _, err = run_cli(capsys, ["report", path, "-o", out_dir, "--format", "md", "--no-diagnose",
+                                      "--no-validation", "--quiet"])
+    assert status == 0, err
+    assert not stale.exists() and (out_dir / "report.md").exists()
+    assert not [p for p in out_dir.iterdir() if p.name.startswith(".hotrod-staging")]
+
+
 def test_batch_output_equal_to_the_manifest_is_refused(tmp_path, capsys):
     _write_log(tmp_path / "clean.csv", *log_clean_step())
     manifest = tmp_path / "m.csv"
@@ -813,6 +827,7 @@ CATALOGUE = {
     "report_unwritable": "test_report_on_an_unwritable_folder_is_refused_before_the_work",
     "report_through_a_file": "test_report_into_a_path_through_a_file_is_refused",
     "report_disk_full": "test_report_out_of_space_leaves_the_old_report_whole",
+    "report_stale_staging": "test_a_killed_reports_staging_folder_is_removed",
     "batch_out_is_manifest": "test_batch_output_equal_to_the_manifest_is_refused",
     "batch_unwritable": "test_batch_on_an_unwritable_folder_is_refused",
     "stdout_full": "test_json_to_a_full_device_is_one_line_exit_1",

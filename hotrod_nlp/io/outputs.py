@@ -216,7 +216,9 @@ def output_lock(out_dir, option: str = "-o"):
 
     A second run writing into the same folder is refused at once instead of computing
     everything and overwriting the first run's files.  The lock is released when the block
-    ends or the process dies; the lock file stays (it is empty).
+    ends or the process dies; the lock file stays (it is empty).  Once the lock is held, the
+    staging folders of a run that was killed (:func:`staged_files`) are removed: no other run
+    can be using them.
 
     Raises
     ------
@@ -237,6 +239,8 @@ def output_lock(out_dir, option: str = "-o"):
                 raise
             raise OptionError(f"{option} {out_dir}: another hotrod run is writing there (it holds {path}) "
                               f"(fix: wait for it to finish, or choose another {option} DIR)") from None
+        for stale in Path(out_dir).glob(f"{_STAGING_PREFIX}*"):
+            shutil.rmtree(stale, ignore_errors=True)
         yield path
     finally:
         os.close(fd)  # closing the descriptor releases the lock
