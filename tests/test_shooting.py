@@ -398,3 +398,19 @@ def test_singular_fit_prints_not_determined_never_pinv_numbers():
     document = to_jsonable(r.to_dict())
     assert all(document["stderr"][k] is None and document["stderr_gauss_newton"][k] is None for k in PARAMS)
     assert r.summary().count("± (not determined)") == len(PARAMS)
+
+
+def test_normalised_fit_takes_a_warm_start_and_weights_in_the_logs_units(hotrod_log, hotrod_fit):
+    # the diagnosis' validation refits one half warm from the whole record's fit: a PV + 1e12 log goes through
+    # the same path in normalised units, with the warm start's parameters and states mapped there
+    half = np.zeros(hotrod_log.n)
+    half[: hotrod_log.n // 2] = 1.0
+    moved_log = _hotrod_with_pv(hotrod_log, hotrod_log.pv + 1e12)
+    moved = shooting.fit(moved_log, warm=shooting.fit(moved_log), weights=half)
+    base = shooting.fit(hotrod_log, warm=hotrod_fit, weights=half)
+    # exact symmetry, exact data (whole degrees + 1e12): SYMMETRY_RTOL, the ambient to 2 ulp at 1e12
+    for name in ("gain", "tau1", "tau2", "dead_time"):
+        assert moved.params[name] == pytest.approx(base.params[name], rel=SYMMETRY_RTOL), name
+        assert moved.stderr[name] == pytest.approx(base.stderr[name], rel=SYMMETRY_RTOL), name
+    assert moved.params["ambient"] - 1e12 == pytest.approx(base.params["ambient"], abs=2.5e-4)
+    assert moved.mse == pytest.approx(base.mse, rel=SYMMETRY_RTOL)
