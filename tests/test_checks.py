@@ -13,7 +13,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from hotrod_nlp.diagnosis.checks import CHECK_IDS, SETTLE_TAUS, Check, check_log
+from hotrod_nlp.diagnosis.checks import CHECK_IDS, SETTLE_TAUS, Check, _smooth, check_log
 from hotrod_nlp.io import log_from_arrays
 
 TAU = (45.0, 169.5)   # worksheet time constants, s
@@ -189,3 +189,15 @@ def test_checks_never_raise(n, seed, constant):
     pv = np.round(rng.normal(100, 5, n), int(rng.integers(0, 3)))
     for check in check_log(log_from_arrays(np.arange(float(n)), cv, pv)):
         assert check.id in CHECK_IDS and check.severity in ("warning", "error")
+
+
+@pytest.mark.parametrize("n, width", [(1318, 26), (5000, 3), (20000, 400), (50, 50), (10, 11)])
+def test_smooth_is_the_moving_average_of_the_convolution(n, width):
+    # Truth: np.convolve with a flat kernel of `width` samples, 'valid' part (the former implementation);
+    # the cumulative-sum form agrees to rounding, relative 1e-12 of the PV's level
+    rng = np.random.default_rng(n)
+    pv = np.round(114.0 + np.cumsum(rng.normal(0.0, 0.5, n)))
+    expected = pv if width <= 1 or n < width else np.convolve(pv, np.ones(width) / width, mode="valid")
+    got = _smooth(pv, width)
+    assert got.shape == expected.shape
+    np.testing.assert_allclose(got, expected, rtol=0, atol=1e-12 * np.max(np.abs(pv)))

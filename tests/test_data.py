@@ -14,6 +14,7 @@ from hotrod_nlp.io import (JITTER_TOLERANCE, Log, log_from_arrays, read_log, rea
 from hotrod_nlp.errors import LogError
 from hotrod_nlp.io.quoting import QUOTE_LIMIT, quote
 from hotrod_nlp.io.readers import PROGRESS_MIN_BYTES
+from hotrod_nlp.io.table import _split_rows, cells_of
 
 # A small reference record with fractional values; every format below encodes exactly these numbers.
 T = np.arange(8.0)
@@ -453,3 +454,13 @@ def test_arbitrary_bytes_long_reader(tmp_path, data):
         read_long_log(path, cv_tag="A", pv_tag="B")
     except LogError:
         pass
+
+
+@pytest.mark.parametrize("delimiter", ["\t", ",", ";", "|"])
+def test_fast_row_split_matches_cells_of(delimiter):
+    # Truth: cells_of, the general splitter; the fast path for files without quotes must give the same
+    # cells, whatever blanks (NBSP, vertical tab, form feed, trailing CR-less spaces) pad them
+    pads = ["", " ", "\u00a0", "\x0b", "\x0c", "  \t " if delimiter != "\t" else "  "]
+    numbered = [(i + 2, delimiter.join(f"{pads[(i + k) % len(pads)]}{i * 3 + k}.5{pads[(i * k) % len(pads)]}"
+                                       for k in range(3))) for i in range(30)]
+    assert _split_rows(numbered, delimiter, True) == [(n, cells_of(line, delimiter)) for n, line in numbered]

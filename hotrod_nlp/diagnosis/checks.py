@@ -121,10 +121,17 @@ def _runs(flags):
 
 
 def _smooth(x, width):
+    """The moving average of ``width`` samples over the full windows (``np.convolve(..., 'valid')``), in O(n).
+
+    A cumulative sum of the deviations from the first sample: the same values as the
+    convolution to rounding (relative 1e-12 on a whole-degree PV), in time and memory
+    independent of ``width`` -- the direct convolution with ``width = n / 50`` was O(n^2).
+    """
     if width <= 1 or x.size < width:
         return x
-    kernel = np.ones(width) / width
-    return np.convolve(x, kernel, mode="valid")
+    base = float(x[0])
+    total = np.concatenate(([0.0], np.cumsum(x - base)))
+    return (total[width:] - total[:-width]) / width + base
 
 
 def _cv_change_indices(cv):
@@ -376,10 +383,10 @@ def _frozen_check(t, cv, pv, n):
     cv_span = float(np.ptp(cv))
     threshold = max(CV_CHANGE_FRACTION * cv_span, 3.0 * _noise(cv))
     same = np.concatenate(([False], np.diff(pv) == 0))  # sample i equals sample i-1
-    for a, b in _runs(same):
-        a -= 1  # the run of equal values starts one sample earlier
-        if b - a < min_len:
-            continue
+    runs = np.array(_runs(same), dtype=np.int64).reshape(-1, 2)
+    runs[:, 0] -= 1  # the run of equal values starts one sample earlier
+    # only the runs long enough are looked at (in order): a whole-degree PV has a run every few samples
+    for a, b in runs[runs[:, 1] - runs[:, 0] >= min_len].tolist():
         moved = np.flatnonzero(np.abs(cv[a:b] - cv[a]) > threshold)
         if moved.size and b - (a + moved[0]) >= min_len:
             c = a + int(moved[0])
@@ -395,7 +402,9 @@ def _compression_check(t, pv, resolution):
     if moving.size < COMPRESSION_MIN_STEPS:
         return []
     # A "stair step": a jump after the PV was held for at least 3 samples (2 zero differences).
-    held_before = np.array([i >= 2 and step[i - 1] == 0 and step[i - 2] == 0 for i in moving])
+    held_before = np.zeros(moving.size, dtype=bool)
+    late = moving >= 2
+    held_before[late] = (step[moving[late] - 1] == 0) & (step[moving[late] - 2] == 0)
     steps = int(held_before.sum())
     if steps < COMPRESSION_MIN_STEPS or steps < 0.5 * moving.size:
         return []

@@ -317,6 +317,18 @@ def _detect_decimal(rows, header, header_number, delimiter, path, notes):
     return "."
 
 
+def _split_rows(numbered, delimiter, plain):
+    """(line number, cells) of the data lines ``numbered``.
+
+    ``plain``: no data line holds a quote or a byte-order mark, so a separator's cells need
+    only stripping -- the same cells as :func:`cells_of`, without a call per line (2 million
+    rows: seconds).
+    """
+    if plain and delimiter is not None:
+        return [(number, [c.strip() for c in line.split(delimiter)]) for number, line in numbered]
+    return [(number, cells_of(line, delimiter)) for number, line in numbered]
+
+
 def _one_field_header(header_line, data_lines, delimiter, notes):
     """A header that is one quoted field over delimited data, split into the data's column count.
 
@@ -363,8 +375,10 @@ def read_table(path, opts) -> Table:
     path = str(path)
     text, notes, latin1 = decode_text(_read_bytes(path), path, opts.encoding)
     numbered = _content_lines(text, path, notes)
-    del text  # the lines hold it now: a large log is not kept twice
     header_number, header_line = numbered[0]
+    # quotes and byte-order marks, if any, only in the header (or comments: then the slow path)
+    plain = all(text.count(mark) == header_line.count(mark) for mark in ('"', "'", "\ufeff"))
+    del text  # the lines hold it now: a large log is not kept twice
     delimiter = opts.delimiter
     sample = [ln for _, ln in numbered[1:DELIMITER_SAMPLE_ROWS + 1]]
     if delimiter is None:
@@ -374,7 +388,7 @@ def read_table(path, opts) -> Table:
         header, delimiter = one_field
     else:
         header = cells_of(header_line, delimiter)
-    rows = [(number, cells_of(line, delimiter)) for number, line in numbered[1:]]
+    rows = _split_rows(numbered[1:], delimiter, plain)
     del numbered
     header, header_number, rows = _skip_mathcad_index(header, header_number, rows, notes)
     decimal = opts.decimal
