@@ -228,22 +228,39 @@ def _cli_command():
     return None
 
 
-CLI_CASES = [c for c in REFUSED if not c[2]]
+#: read_log options as the CLI's flags (hotrod_nlp/commands/common.py add_log_arguments).
+CLI_FLAGS = {"resample": "--resample", "max_gap": "--max-gap", "mask_bad_cells": "--mask-bad-cells",
+             "time_unit": "--time-unit", "cv": "--cv", "pv": "--pv"}
+CLI_CASES = [c for c in REFUSED if set(c[2]) <= set(CLI_FLAGS)]
+
+
+def _cli_options(options):
+    """The command-line flags for ``options`` (True: the flag alone)."""
+    argv = []
+    for key, value in options.items():
+        argv += [CLI_FLAGS[key]] if value is True else [CLI_FLAGS[key], str(value)]
+    return argv
 
 
 @pytest.mark.parametrize("name, content, options, fragments, line, column", CLI_CASES,
                          ids=[c[0] for c in CLI_CASES])
 def test_cli_one_line_exit_2(tmp_path, capsys, name, content, options, fragments, line, column):
+    # Truth: docs/reliability.md -- a refusal is status 2 and one stderr line naming the file, the line
+    # and the fix, and nothing on stdout
     command = _cli_command()
     if command is None:
         pytest.skip("no CLI command that loads a log exists yet")
     path = _write(tmp_path, name, content)
-    status = main([command, str(path), "--quiet"])
+    status = main([command, str(path), "--quiet"] + _cli_options(options))
     captured = capsys.readouterr()
     assert status == 2
     lines = captured.err.strip().splitlines()
     assert len(lines) == 1, captured.err
     assert "Traceback" not in captured.err
+    assert str(path) in lines[0]
+    if line is not None:
+        assert f"line {line}:" in lines[0] or f"line {line}," in lines[0]
+    assert "(fix: " in lines[0]
     assert fragments[0] in lines[0]
     assert captured.out == ""
 
