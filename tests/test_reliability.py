@@ -706,7 +706,7 @@ def test_every_numeric_option_is_validated():
 
 
 def test_filling_most_of_the_record_is_refused(tmp_path, capsys):
-    from hotrod_nlp.commands.common import MAX_FILLED_FRACTION
+    from hotrod_nlp.workflows.filling import MAX_FILLED_FRACTION
 
     path = _write_log(tmp_path / "gap.csv", *log_long_gap())
     status, out, err = run_cli(capsys, ["fit", path, "--max-gap", "20000", "--json"])
@@ -720,6 +720,16 @@ def test_filling_most_of_the_record_is_refused(tmp_path, capsys):
     assert status == 0, err
     doc = load_json(out)
     assert any("split" in note for note in doc["log_notes"]) and doc["params"]["gain"] == pytest.approx(GAIN, rel=0.02)
+
+
+def test_a_batch_loop_mostly_filled_fails(tmp_path):
+    from hotrod_nlp.workflows.batch import run_batch
+
+    _write_log(tmp_path / "gap.csv", *log_long_gap())
+    (tmp_path / "m.csv").write_text("id,log,max_gap\ngap,gap.csv,20000\n")
+    doc = run_batch(tmp_path / "m.csv", tmp_path / "out", workers=0, diagnose=False).results[0]
+    assert doc["status"] == "failed" and doc["fit"] is None and doc["error_stage"] == "load"
+    assert "invented 96%" in doc["error"] and "split_gaps = true" in doc["error"]
 
 
 # -- 4. data checks in the human output and the report
@@ -835,6 +845,7 @@ CATALOGUE = {
     **{f"option_{name}": f"test_bad_option_values_are_one_line[{name}]" for name, *_ in OPTION_CASES},
     "options_all_validated": "test_every_numeric_option_is_validated",
     "max_gap_fills_most": "test_filling_most_of_the_record_is_refused",
+    "max_gap_fills_most_batch": "test_a_batch_loop_mostly_filled_fails",
     "checks_in_text": "test_text_fit_prints_the_data_checks_first",
     "checks_in_report": "test_report_shows_the_data_checks",
     "solver_stdout": "test_solver_output_never_reaches_stdout",

@@ -5,25 +5,16 @@ from __future__ import annotations
 import argparse
 import json
 import math
-import re
 import sys
 
 from hotrod_nlp.diagnosis.checks import check_log
 from hotrod_nlp.errors import LogError, OptionError
 from hotrod_nlp.io import read_log, require_excitation, to_jsonable
+from hotrod_nlp.workflows.filling import MAX_FILLED_FRACTION, refuse_invented_record
 
 __all__ = ["add_log_arguments", "load_log", "load_checked_log", "emit_json", "Progress", "add_output_arguments",
            "with_data_warnings", "number", "integer", "refuse_error_checks", "print_checks",
            "MAX_FILLED_FRACTION"]
-
-#: Largest share of the record's CV and PV values that ``--max-gap`` may invent by filling gaps.
-#: Beyond it the fit would describe the interpolation, not the plant (issue 15: a 3-hour gap
-#: filled made 89 % of a record), so the log is refused.
-MAX_FILLED_FRACTION = 0.25
-#: The loader's note on filled values (hotrod_nlp/io/gaps.py, ``_gap_segments``): its count is the
-#: number of CV and PV values filled.  tests/test_reliability.py fails when the note changes.
-_FILLED_NOTE = re.compile(r"^(\d+) missing sample value\(s\) filled across gaps")
-
 
 def _bound_text(lo, hi, lo_open, hi_open) -> str:
     """The allowed range in words: ' > 0', ' >= 1', ' from 0 to 100', or '' (any finite value)."""
@@ -132,20 +123,8 @@ def load_log(args):
                     mask_bad_cells=args.mask_bad_cells, mask_sentinels=args.mask_sentinels,
                     max_gap=args.max_gap, gap="split" if args.split_gaps else "interpolate",
                     progress=Progress(getattr(args, "quiet", False) or getattr(args, "json", False)))
-    _refuse_invented_record(log, args.max_gap)
+    refuse_invented_record(log, args.max_gap)
     return log
-
-
-def _refuse_invented_record(log, max_gap):
-    """Refuse a log whose gap filling invented more than :data:`MAX_FILLED_FRACTION` of its values."""
-    for note in getattr(log, "notes", ()) or ():
-        found = _FILLED_NOTE.match(note)
-        share = int(found.group(1)) / (2 * log.n) if found else 0.0  # CV and PV values
-        if share > MAX_FILLED_FRACTION:
-            raise LogError(f"filling gaps up to --max-gap {max_gap:g} s invented {share:.0%} of the record's CV "
-                           f"and PV values (more than {MAX_FILLED_FRACTION:.0%}): a fit would describe the "
-                           "interpolation, not the plant", path=log.source,
-                           fix="give a smaller --max-gap with --split-gaps to keep the longest live segment")
 
 
 def load_checked_log(args):

@@ -22,6 +22,7 @@ from hotrod_nlp.ident import shooting
 from hotrod_nlp.ident.models import get_model
 from hotrod_nlp.io import read_log, to_jsonable
 from hotrod_nlp.workflows.attention import attention
+from hotrod_nlp.workflows.filling import refuse_invented_record
 from hotrod_nlp.workflows.manifest import LoopSpec
 from hotrod_nlp.workflows.pipeline import analyse
 
@@ -108,6 +109,7 @@ def run_loop(spec: LoopSpec, *, run_id: str | None = None, progress=None) -> dic
             raise LogError(f"the log file {reason}", path=spec.log,
                            fix="check the log path in the manifest (relative to the manifest's folder)")
         log = read_log(spec.log, **spec.read_kwargs())
+        refuse_invented_record(log, spec.read.get("max_gap"), option="max_gap")
         doc["log"] = log.to_dict()
         stage = "analysis"
         analysis = analyse(log, model=get_model(spec.model), diagnose=bool(spec.diagnose), setpoint=spec.setpoint,

@@ -1,0 +1,54 @@
+"""How much of a log its gap filling invented, and the refusal of a log that is mostly invented.
+
+``--max-gap S`` (``max_gap`` in a manifest) fills gaps up to S seconds: PV linearly, CV held.
+With a large S a 3-hour gap became 89 % of a record, and the fit then described the
+interpolation, not the plant, and still printed "converged" (issue 15).  Every command that
+reads a log (:mod:`hotrod_nlp.commands.common`) and every batch loop
+(:mod:`hotrod_nlp.workflows.loop`) refuses a log whose filled share is over
+:data:`MAX_FILLED_FRACTION`.  This module imports only the errors, so ``hotrod fit`` pays
+nothing for it.
+"""
+
+from __future__ import annotations
+
+import re
+
+from hotrod_nlp.errors import LogError
+
+__all__ = ["MAX_FILLED_FRACTION", "filled_share", "refuse_invented_record"]
+
+#: Largest share of the record's CV and PV values that gap filling may invent.
+MAX_FILLED_FRACTION = 0.25
+
+#: The loader's note on filled values (hotrod_nlp/io/gaps.py, ``_gap_segments``): its count is the
+#: number of CV and PV values filled.  tests/test_reliability.py fails when the note changes.
+_FILLED_NOTE = re.compile(r"^(\d+) missing sample value\(s\) filled across gaps")
+
+
+def filled_share(log) -> float:
+    """The share of the log's CV and PV values (2 n of them) that the loader filled across gaps; 0 when none."""
+    for note in getattr(log, "notes", ()) or ():
+        found = _FILLED_NOTE.match(note)
+        if found:
+            return int(found.group(1)) / (2 * log.n)
+    return 0.0
+
+
+def refuse_invented_record(log, max_gap, option: str = "--max-gap"):
+    """Raise :class:`LogError` when more than :data:`MAX_FILLED_FRACTION` of the log was filled.
+
+    Parameters
+    ----------
+    log : hotrod_nlp.io.Log
+    max_gap : float or None
+        The fill limit the log was read with (for the message).
+    option : str
+        How the user gave it: ``--max-gap`` on the command line, ``max_gap`` in a manifest.
+    """
+    share = filled_share(log)
+    split = "--split-gaps" if option.startswith("--") else "split_gaps = true"
+    if share > MAX_FILLED_FRACTION:
+        raise LogError(f"filling gaps up to {option} {max_gap:g} s invented {share:.0%} of the record's CV "
+                       f"and PV values (more than {MAX_FILLED_FRACTION:.0%}): a fit would describe the "
+                       "interpolation, not the plant", path=log.source,
+                       fix=f"give a smaller {option} with {split} to keep the longest live segment")
