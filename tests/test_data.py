@@ -464,3 +464,13 @@ def test_fast_row_split_matches_cells_of(delimiter):
     numbered = [(i + 2, delimiter.join(f"{pads[(i + k) % len(pads)]}{i * 3 + k}.5{pads[(i * k) % len(pads)]}"
                                        for k in range(3))) for i in range(30)]
     assert _split_rows(numbered, delimiter, True) == [(n, cells_of(line, delimiter)) for n, line in numbered]
+
+
+def test_notes_quote_at_most_the_cap(tmp_path):
+    # Truth: QUOTE_LIMIT; a masked 1 MB cell is named in the note by its first characters and its length
+    size = 1_000_000
+    path = _file(tmp_path, "a.csv", "time,CO,PV\n0,10,114\n1,10," + "x" * size + "\n2,80,116\n3,80,117\n")
+    log = read_log(path, mask_bad_cells=True, max_gap=5)
+    np.testing.assert_allclose(log.pv, [114, 115, 116, 117], rtol=0, atol=1e-12)  # PV linear across the gap
+    note = next(n for n in log.notes if "masked as gaps" in n)
+    assert note.endswith("first on line 3 ('" + "x" * QUOTE_LIMIT + f"...' ({size} characters))")

@@ -21,6 +21,7 @@ import numpy as np
 
 from hotrod_nlp.errors import LogError
 from hotrod_nlp.io.cells import numbers
+from hotrod_nlp.io.quoting import shorten
 from hotrod_nlp.io.table import NUMBER, Table, colname, is_number
 from hotrod_nlp.io.units import is_time_unit, seconds_per
 
@@ -269,7 +270,7 @@ def _stamped_time(table, j, date_j, ms_j) -> ParsedTime:
         notes.append(f"time from time stamps, t = 0 at {stamp.isoformat(sep=' ', timespec='milliseconds')}"
                      + (" UTC" if read.offsets else ""))
     else:
-        notes.append(f"time from clock times, t = 0 at {rows[0][1][j]}")
+        notes.append(f"time from clock times, t = 0 at {shorten(rows[0][1][j])}")
     return ParsedTime(out - start, tuple(notes), origin)
 
 

@@ -72,8 +72,8 @@ def _rsview_layout(table: Table, columns) -> Layout:
                            f"({', '.join(table.quote(header[j]) for j in values)}): which is CV and which PV?",
                            path=table.path, line=table.header_line, fix="choose them with --cv COL --pv COL")
         cv_j, pv_j = values
-        notes = (f"RSView/Mathcad-style export: CV is column {header[cv_j]!r} and PV column "
-                 f"{header[pv_j]!r} by position, as in the seed worksheet (choose with --cv/--pv)",)
+        notes = (f"RSView/Mathcad-style export: CV is column {table.quote(header[cv_j])} and PV column "
+                 f"{table.quote(header[pv_j])} by position, as in the seed worksheet (choose with --cv/--pv)",)
     else:
         cv_j = resolve(table, cv, "CV", CV_ALIASES, values, {time_j: "time"})
         pv_j = resolve(table, pv, "PV", PV_ALIASES, values, {time_j: "time", cv_j: "CV"})
@@ -122,7 +122,7 @@ def _values_of(table: Table, j, opts, notes):
     if bad is not None and bad.any():
         first = int(np.flatnonzero(bad)[0])
         notes.append(f"{int(bad.sum())} non-numeric cell(s) in column {colname(table.header, j)!r} masked as gaps, "
-                     f"first on line {table.rows[first][0]} ({table.rows[first][1][j]!r})")
+                     f"first on line {table.rows[first][0]} ({table.quote(table.rows[first][1][j])})")
     return values
 
 
@@ -140,7 +140,8 @@ def _mask_flagged(table: Table, j, s, values, opts, notes) -> None:
                        fix="mask flagged values as gaps with --mask-bad-cells (mask_bad_cells=True) "
                            "and --max-gap S")
     values[flagged] = np.nan
-    notes.append(f"{int(flagged.sum())} value(s) in column {header[j]!r} flagged bad by {header[s]!r} masked")
+    notes.append(f"{int(flagged.sum())} value(s) in column {table.quote(header[j])} flagged bad by "
+                 f"{table.quote(header[s])} masked")
 
 
 def read_layout(table: Table, layout: Layout, opts) -> list:
