@@ -75,8 +75,8 @@ def _blank_timing(obj):
     return obj
 
 
-#: Lines of text outputs (markdown) that report durations.
-_TIMING_LINE = re.compile(r"\b(took|seconds|wall)\b|^Time per stage")
+#: Lines of text outputs (markdown) that report durations: the report's stage times.
+_TIMING_LINE = re.compile(r"^Time per stage")
 
 
 def _mask_timing_lines(text: str) -> str:
