@@ -463,7 +463,9 @@ def test_fast_row_split_matches_cells_of(delimiter):
     pads = ["", " ", "\u00a0", "\x0b", "\x0c", "  \t " if delimiter != "\t" else "  "]
     numbered = [(i + 2, delimiter.join(f"{pads[(i + k) % len(pads)]}{i * 3 + k}.5{pads[(i * k) % len(pads)]}"
                                        for k in range(3))) for i in range(30)]
-    assert _split_rows(numbered, delimiter, True) == [(n, cells_of(line, delimiter)) for n, line in numbered]
+    expected = [(n, cells_of(line, delimiter)) for n, line in numbered[1:]]
+    assert _split_rows(list(numbered), delimiter, True) == expected
+    assert _split_rows(list(numbered), delimiter, False) == expected
 
 
 def test_notes_quote_at_most_the_cap(tmp_path):

@@ -22,7 +22,7 @@ from hotrod_nlp.io.quoting import quote, shorten
 __all__ = ["Table", "read_table", "decode", "decode_text", "cells_of", "detect_delimiter", "is_number", "colname",
            "check_ragged",
            "NUMBER", "DECIMAL_COMMA", "DELIMITERS", "DELIMITER_SAMPLE_ROWS", "DECIMAL_SAMPLE_ROWS",
-           "MATHCAD_MIN_COLUMNS"]
+           "MATHCAD_MIN_COLUMNS", "SPLIT_CHUNK_ROWS"]
 
 #: A number cell (decimal point).
 NUMBER = re.compile(r"[+-]?(?:\d+\.?\d*|\.\d+)(?:[eE][+-]?\d+)?")
@@ -37,6 +37,8 @@ DELIMITER_SAMPLE_ROWS = 20
 DECIMAL_SAMPLE_ROWS = 50
 #: Fewest columns of a Mathcad matrix display's index line (0 1 2 ...).
 MATHCAD_MIN_COLUMNS = 3
+#: Lines split into cells at a time (their text is released chunk by chunk).
+SPLIT_CHUNK_ROWS = 65536
 
 _WS_CELL = re.compile(r'"[^"]*"|\S+')
 _QUOTED = re.compile(r'"[^"]*"')
@@ -318,15 +320,23 @@ def _detect_decimal(rows, header, header_number, delimiter, path, notes):
 
 
 def _split_rows(numbered, delimiter, plain):
-    """(line number, cells) of the data lines ``numbered``.
+    """(line number, cells) of the lines ``numbered[1:]`` (after the header); ``numbered`` is emptied.
 
     ``plain``: no data line holds a quote or a byte-order mark, so a separator's cells need
     only stripping -- the same cells as :func:`cells_of`, without a call per line (2 million
-    rows: seconds).
+    rows: seconds).  The lines are split :data:`SPLIT_CHUNK_ROWS` at a time and each chunk's
+    text is let go at once, so a large file is never held as lines and as cells together.
     """
-    if plain and delimiter is not None:
-        return [(number, [c.strip() for c in line.split(delimiter)]) for number, line in numbered]
-    return [(number, cells_of(line, delimiter)) for number, line in numbered]
+    rows = []
+    for start in range(1, len(numbered), SPLIT_CHUNK_ROWS):
+        chunk = numbered[start:start + SPLIT_CHUNK_ROWS]
+        numbered[start:start + SPLIT_CHUNK_ROWS] = [None] * len(chunk)
+        if plain and delimiter is not None:
+            rows.extend((number, [c.strip() for c in line.split(delimiter)]) for number, line in chunk)
+        else:
+            rows.extend((number, cells_of(line, delimiter)) for number, line in chunk)
+    numbered.clear()
+    return rows
 
 
 def _one_field_header(header_line, data_lines, delimiter, notes):
@@ -388,7 +398,7 @@ def read_table(path, opts) -> Table:
         header, delimiter = one_field
     else:
         header = cells_of(header_line, delimiter)
-    rows = _split_rows(numbered[1:], delimiter, plain)
+    rows = _split_rows(numbered, delimiter, plain)
     del numbered
     header, header_number, rows = _skip_mathcad_index(header, header_number, rows, notes)
     decimal = opts.decimal
