@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import ast
 import re
 
 import numpy as np
@@ -415,6 +416,7 @@ def _only_log_error(path, **options):
         log = read_log(path, **options)
     except LogError as exc:
         assert "\n" not in str(exc)
+        assert str(exc).isprintable(), "file content is quoted escaped, never raw (issue 15)"
         return None
     assert np.all(np.isfinite(log.time)) and np.all(np.isfinite(log.cv)) and np.all(np.isfinite(log.pv))
     assert np.all(np.diff(log.time) > 0)
@@ -476,3 +478,19 @@ def test_notes_quote_at_most_the_cap(tmp_path):
     np.testing.assert_allclose(log.pv, [114, 115, 116, 117], rtol=0, atol=1e-12)  # PV linear across the gap
     note = next(n for n in log.notes if "masked as gaps" in n)
     assert note.endswith("first on line 3 ('" + "x" * QUOTE_LIMIT + f"...' ({size} characters))")
+
+
+@settings(max_examples=200, deadline=None)
+@given(text=st.text(max_size=200), ascii_only=st.booleans())
+def test_quote_is_a_python_literal_of_a_prefix(text, ascii_only):
+    # Truth: Python's own parser -- the quoted text is a string literal whose value is the text (or, when
+    # cut, a prefix of it), it is printable (ASCII with ascii_only), and it holds at most QUOTE_LIMIT
+    # characters between its quotes
+    quoted = quote(text, ascii_only=ascii_only)
+    body = quoted[1:quoted.rindex("'")]
+    cut = body.endswith("...") and quoted.endswith(f" ({len(text)} characters)")
+    literal = "'" + (body[:-3] if cut else body) + "'"
+    value = ast.literal_eval(literal)
+    assert (text.startswith(value) and len(value) < len(text)) if cut else value == text
+    assert len(literal) - 2 <= QUOTE_LIMIT
+    assert quoted.isprintable() and (quoted.isascii() or not ascii_only)
