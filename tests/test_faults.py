@@ -31,6 +31,9 @@ GOOD = "time,CO,PV\n0,10,114\n1,10,114\n2,80,115\n3,80,117\n"
 #: A 5 MB cell (issue 15: such a line was quoted whole).
 LONG_CELL = 5_000_000
 LONG_CELL_LOG = "time,CO,PV\n0,10,114\n1," + "x" * LONG_CELL + ",114\n2,80,115\n"
+#: 5003 columns: time, CO, PV and 5000 more.
+WIDE_LOG = ("time,CO,PV," + ",".join(f"c{i}" for i in range(5000)) + "\n"
+            + "".join(f"{t},10,114," + ",".join(["0"] * 5000) + "\n" for t in range(3)))
 #: A file that is not a log (the start of /etc/passwd): none of its words may appear in a message.
 PASSWD = ("root:x:0:0:root:/root:/bin/bash\ndaemon:x:1:1:daemon:/usr/sbin:/usr/sbin/nologin\n"
           "bin:x:2:2:bin:/bin:/usr/sbin/nologin\n")
@@ -100,6 +103,9 @@ REFUSED = [
      ["mixes stamps with a UTC offset and stamps without one"], 3, "time"),
     ("utc_offset_out_of_range", "time,CV,PV\n2024-01-01T00:00:00+15:00,10,1\n2024-01-01T00:00:01+15:00,10,1\n", {},
      ["beyond +-14 h"], 2, "time"),
+    # issue 15: a header of 5003 names is listed by its first LIST_LIMIT (12) names and a count
+    ("many_columns_listed", WIDE_LOG, {"pv": "nosuch"},
+     ["columns found: 'time', 'CO', 'PV', 'c0',", "'c8' and 4991 more (fix: "], 1, None),
     ("resample_too_few_valid", "time,CO,PV\n0,10,Bad Input\n1,10,Bad Input\n2,80,114\n",
      {"resample": 1.0, "mask_bad_cells": True}, ["too few valid samples to resample", "1 PV"], None, None),
 ]

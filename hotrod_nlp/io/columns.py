@@ -71,7 +71,7 @@ def _find_alias(table, candidates, aliases, role):
     found = exact or [j for j in candidates
                       if (tok := name_tokens(bases[j])) and (tok[0] in aliases or tok[-1] in aliases)]
     if len(found) > 1:
-        listed = ", ".join(table.quote(header[j]) for j in found)
+        listed = table.quote_all(header[j] for j in found)
         raise LogError(f"ambiguous {role} column: {listed} all look like the {role}", path=path, line=line,
                        column=colname(header, found[0]),
                        fix=f"choose one with {role.lower()}=NAME or a 0-based index (--{role.lower()} COL)")
@@ -146,7 +146,7 @@ def resolve(table: Table, spec, role, aliases, candidates, taken):
     """
     header, path, line = table.header, table.path, table.header_line
     ncols = table.width
-    names = ", ".join(table.quote(h) for h in header) if header is not None else f"{ncols} unnamed columns"
+    names = table.quote_all(header) if header is not None else f"{ncols} unnamed columns"
     flag = f"--{role.lower()}"
     if isinstance(spec, bool):
         raise LogError(f"{role} column {quote(spec)} is neither a name nor an index", path=path,

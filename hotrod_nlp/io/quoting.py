@@ -11,10 +11,12 @@ bytes are as likely garbage as letters.
 
 from __future__ import annotations
 
-__all__ = ["quote", "shorten", "QUOTE_LIMIT", "ELLIPSIS"]
+__all__ = ["quote", "quote_all", "shorten", "QUOTE_LIMIT", "LIST_LIMIT", "ELLIPSIS"]
 
 #: Most characters of file content a message shows (escapes counted as written).
 QUOTE_LIMIT = 80
+#: Most items (column names, tags) a message lists; the rest are counted.
+LIST_LIMIT = 12
 #: What stands for the rest of a longer text.
 ELLIPSIS = "..."
 _ASCII_PRINTABLE = (0x20, 0x7E)
@@ -74,6 +76,20 @@ def quote(text, *, ascii_only: bool = False) -> str:
     if cut:
         return f"'{shown}{ELLIPSIS}' ({len(text)} characters)"
     return f"'{shown}'"
+
+
+def quote_all(texts, *, ascii_only: bool = False) -> str:
+    """The first :data:`LIST_LIMIT` of ``texts``, each quoted by :func:`quote`, comma-separated; the rest counted.
+
+    Examples
+    --------
+    >>> quote_all(["time", "CO", "PV"])
+    "'time', 'CO', 'PV'"
+    """
+    texts = list(texts)
+    shown = ", ".join(quote(t, ascii_only=ascii_only) for t in texts[:LIST_LIMIT])
+    rest = len(texts) - LIST_LIMIT
+    return shown + (f" and {rest} more" if rest > 0 else "")
 
 
 def shorten(text) -> str:

@@ -17,7 +17,7 @@ import stat
 from dataclasses import dataclass
 
 from hotrod_nlp.errors import LogError
-from hotrod_nlp.io.quoting import quote, shorten
+from hotrod_nlp.io.quoting import quote, quote_all, shorten
 
 __all__ = ["Table", "read_table", "decode", "decode_text", "cells_of", "detect_delimiter", "is_number", "colname",
            "check_ragged",
@@ -83,6 +83,10 @@ class Table:
     def quote(self, text) -> str:
         """``text`` from this file, quoted for a message (:func:`hotrod_nlp.io.quoting.quote`)."""
         return quote(text, ascii_only=self.latin1)
+
+    def quote_all(self, texts) -> str:
+        """Items from this file, listed for a message (:func:`hotrod_nlp.io.quoting.quote_all`)."""
+        return quote_all(texts, ascii_only=self.latin1)
 
     @property
     def width(self) -> int:

@@ -69,7 +69,7 @@ def _rsview_layout(table: Table, columns) -> Layout:
                                              for j in values):
         if len(values) != 2:
             raise LogError(f"the export has {len(values)} value columns "
-                           f"({', '.join(table.quote(header[j]) for j in values)}): which is CV and which PV?",
+                           f"({table.quote_all(header[j] for j in values)}): which is CV and which PV?",
                            path=table.path, line=table.header_line, fix="choose them with --cv COL --pv COL")
         cv_j, pv_j = values
         notes = (f"RSView/Mathcad-style export: CV is column {table.quote(header[cv_j])} and PV column "
