@@ -275,7 +275,7 @@ def test_cli_one_line_exit_2(tmp_path, capsys, name, content, options, fragments
 
 
 #: The catalogue cases that have a test of their own below (not a row of the lists above).
-CLI_ONLY_CASES = ["fifo_as_log", "not_a_log_in_batch"]
+CLI_ONLY_CASES = ["fifo_as_log", "not_a_log_in_batch", "fifo_in_batch"]
 
 
 def _one_line_refusal(capsys, argv, path, fragments, line):
@@ -361,3 +361,23 @@ def test_cli_batch_does_not_echo_a_file_that_is_not_a_log(tmp_path, capsys):
     for text in [captured.out, captured.err] + written:
         for word in PASSWD_WORDS:
             assert word not in text.replace(str(tmp_path), "")
+
+
+def test_cli_batch_with_a_fifo_log_does_not_block(tmp_path, capsys):
+    # Truth: a named pipe without a writer as a loop's log; hashing it before reading would block
+    # forever (issue 15).  The loop fails with the loader's one-line refusal; the batch exits 1
+    # (docs/batch.md: a loop failed) without a traceback.
+    os.mkfifo(tmp_path / "pipe.csv")
+    manifest = tmp_path / "plant.toml"
+    manifest.write_text('[[loop]]\nid = "L1"\nlog = "pipe.csv"\n', encoding="utf-8")
+    out = tmp_path / "out"
+    outcome = {}
+    worker = threading.Thread(target=lambda: outcome.update(status=main(
+        ["batch", str(manifest), "-o", str(out), "--workers", "0", "--no-diagnose", "--quiet"])), daemon=True)
+    worker.start()
+    worker.join(FIFO_TIMEOUT)
+    assert not worker.is_alive(), "the batch blocked on the FIFO"
+    captured = capsys.readouterr()
+    assert outcome["status"] == 1 and "Traceback" not in captured.err
+    result = (out / "loops" / "L1.json").read_text(encoding="utf-8")
+    assert "named pipe (FIFO)" in result

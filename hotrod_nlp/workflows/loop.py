@@ -13,6 +13,7 @@ import hashlib
 import json
 import os
 import socket
+import stat
 import time as _time
 
 from hotrod_nlp import __version__
@@ -39,9 +40,15 @@ _STAGE_KEYS = ("seed", "arx", "fit", "diagnosis", "tuning", "plc", "setpoint")
 
 
 def file_sha256(path) -> str | None:
-    """SHA-256 of the file's bytes, or None when it cannot be read."""
+    """SHA-256 of the file's bytes, or None when it cannot be read.
+
+    Only a regular file is opened: a FIFO would block the batch forever, and a device never
+    ends; for those the loop's log reader gives the one-line refusal.
+    """
     digest = hashlib.sha256()
     try:
+        if not stat.S_ISREG(os.stat(path).st_mode):
+            return None
         with open(path, "rb") as fh:
             for chunk in iter(lambda: fh.read(_HASH_CHUNK), b""):
                 digest.update(chunk)
@@ -104,10 +111,10 @@ def run_loop(spec: LoopSpec, *, run_id: str | None = None, progress=None) -> dic
     built_before = shooting.cached_problems()
     stage = "load"
     try:
-        if log_sha256 is None:
-            reason = "does not exist" if not os.path.exists(spec.log) else "cannot be read"
-            raise LogError(f"the log file {reason}", path=spec.log,
+        if log_sha256 is None and not os.path.exists(spec.log):
+            raise LogError("the log file does not exist", path=spec.log,
                            fix="check the log path in the manifest (relative to the manifest's folder)")
+        # a FIFO, a folder or an unreadable file (no content hash) gets the reader's own one-line refusal
         log = read_log(spec.log, **spec.read_kwargs())
         refuse_invented_record(log, spec.read.get("max_gap"), option="max_gap")
         doc["log"] = log.to_dict()
