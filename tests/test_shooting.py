@@ -18,6 +18,7 @@ from hotrod_nlp.io import log_from_arrays
 from hotrod_nlp.errors import HotrodError
 from hotrod_nlp.ident.models import FOPDT, SOPDT, SOPDT3
 from problems.plant import VirtualHotRod, simulate_plant, staircase
+from problems.sopdt import sopdt_suite
 
 PARAMS = ("gain", "tau1", "tau2", "dead_time", "ambient")
 
@@ -102,12 +103,11 @@ def test_low_noise_recovery_meets_targets():
     assert r.params["dead_time"] == pytest.approx(t["dead_time"], abs=0.1 * prob.log.sample_period)
 
 
-def test_calibration_over_twenty_problems():
-    """Issue 3: the truth inside ±3 reported standard errors for >= 95 % of parameters (>= 20 problems)."""
-    from problems.sopdt import sopdt_suite
-
+def _calibration(count):
+    """Fraction of the parameters of ``sopdt_suite(count)`` whose truth lies within ±3 reported standard
+    errors; the issue-3 accuracy targets are asserted on every problem on the way."""
     inside = total = 0
-    for prob in sopdt_suite(20):
+    for prob in sopdt_suite(count):
         r = shooting.fit(prob.log)
         assert r.success, prob.name
         t = prob.truth
@@ -119,8 +119,24 @@ def test_calibration_over_twenty_problems():
         assert r.params["tau1"] == pytest.approx(t["tau1"], rel=0.05), prob.name
         assert r.params["tau2"] == pytest.approx(t["tau2"], rel=0.05), prob.name
         assert r.params["dead_time"] == pytest.approx(t["dead_time"], abs=0.5 * prob.log.sample_period), prob.name
-    assert total == 100
-    assert inside / total >= 0.95
+    assert total == count * len(PARAMS)
+    return inside / total
+
+
+@pytest.mark.slow
+def test_calibration_over_twenty_problems():
+    """Issue 3: the truth inside ±3 reported standard errors for >= 95 % of parameters (>= 20 problems).
+
+    About 65 s, so it runs with ``-m slow`` (issue 13); the default run keeps the four-problem version below.
+    """
+    assert _calibration(20) >= 0.95
+
+
+def test_calibration_over_four_problems():
+    # the first four problems of the same suite (20 parameters, ~4 s): the issue-3 accuracy targets on each,
+    # and calibration bounded as 20 draws allow: at the 97 % coverage measured on the 20-problem suite,
+    # more than 2 of 20 outside ±3 SE has probability ~2 %
+    assert _calibration(4) >= 0.9
 
 
 def test_fopdt_on_first_order_plant():

@@ -34,7 +34,7 @@ from scipy.optimize import minimize_scalar
 
 from hotrod_nlp.errors import OptionError
 from hotrod_nlp.ident.integrate import simulate_output, substeps_for
-from hotrod_nlp.ident.models import SOPDT, Model, Parameter
+from hotrod_nlp.ident.models import Model, Parameter
 from hotrod_nlp.ident.shooting import fit
 from hotrod_nlp.io import log_from_arrays
 
@@ -116,10 +116,10 @@ class Cause:
     def simulate(self, baseline_params: dict, effect: float, cv, h: float) -> np.ndarray:
         """PV of the extension at the baseline's parameters with the effect at ``effect`` (no fit)."""
         if self.cv_transform is not None:
-            p = dict(baseline_params)
-            return simulate_output(SOPDT, p, self.cv_transform(cv, effect), h,
-                                   substeps_for([p[k] for k in SOPDT.lag_names], h))
-        p = {**baseline_params, self.effect.name: effect}
+            # the effect acts on the CV data; the model (the SOPDT for backlash) runs on the transformed CV
+            p, cv = dict(baseline_params), self.cv_transform(cv, effect)
+        else:
+            p = {**baseline_params, self.effect.name: effect}
         return simulate_output(self.model, p, cv, h, substeps_for([p[k] for k in self.model.lag_names if k in p], h))
 
     # -- the full fit ---------------------------------------------------------------------------------
@@ -141,7 +141,7 @@ class Cause:
         warm_options = {"warm": warm, "search_delay": False} if warm is not None else {}
         if self.cv_transform is not None:
             shifted = with_cv(log, self.cv_transform(np.asarray(log.cv, float), params[self.effect.name]))
-            return fit(shifted, SOPDT, start=params, weights=weights, **warm_options)
+            return fit(shifted, self.model, start=params, weights=weights, **warm_options)
         return fit(log, self.model, start=params, weights=weights, **warm_options)
 
     @property
@@ -177,7 +177,7 @@ def fit_cv_transform(cause: Cause, log, start: dict, weights, progress, bounds=N
                 progress(f"fitting {cause.id}: {name} {b:.3g}")
             # each value re-solves the cached SOPDT NLP warm-started from the previous value's
             # solution (parameters, dead time and states), so a step costs a few IPOPT iterations
-            r = fit(with_cv(log, cause.cv_transform(cv, b)), SOPDT, start=warm["params"], weights=weights,
+            r = fit(with_cv(log, cause.cv_transform(cv, b)), cause.model, start=warm["params"], weights=weights,
                     warm=warm["fit"])
             cache[b] = r
             if r.success:
