@@ -894,3 +894,40 @@ def test_catalogue_matches_the_docs():
     assert sorted(set(CATALOGUE) - set(rows)) == [], "tested but not in docs/reliability.md"
     tests = _collected_test_ids()
     assert sorted(t for t in CATALOGUE.values() if t not in tests) == [], "the catalogue names a missing test"
+
+
+# ---- issue 15 item 1 through the CLI: an offset, scaled or mirrored Hot Rod PV (docs/reliability.md, the fit) ----
+
+#: PV transformations and their analytic effect on (gain, ambient): y = a PV + b maps G -> a G, Ta -> a Ta + b
+#: and leaves the lags and the dead time alone.
+PV_TRANSFORMS = {"pv_plus_1e12": (1.0, 1e12), "pv_times_1e-300": (1e-300, 0.0), "pv_mirrored": (-1.0, 228.0)}
+def _write_exact_log(path: Path, time, cv, pv) -> Path:
+    """A log with every float's shortest exact repr (PV + 1e12 keeps its last digits)."""
+    lines = ["time,CO,PV"] + [f"{t!r},{c!r},{p!r}" for t, c, p in zip(time.tolist(), cv.tolist(), pv.tolist())]
+    path.write_text("\n".join(lines) + "\n")
+    return path
+
+
+#: Relative agreement with the untransformed fit: IPOPT's tolerance (1e-9) on a problem the normalisation makes
+#: the same, plus the data's own rounding at 1e12 (2**-53 * 1e12 / 0.2 °F noise ~ 1e-5).
+PV_TRANSFORM_RTOL = 1e-4
+
+
+@pytest.mark.parametrize("case", PV_TRANSFORMS)
+def test_cli_fit_of_a_transformed_hotrod_pv(tmp_path, capsys, hotrod_log, case):
+    scale, offset = PV_TRANSFORMS[case]
+    plain = _write_exact_log(tmp_path / "plain.csv", hotrod_log.time, hotrod_log.cv, hotrod_log.pv)
+    moved = _write_exact_log(tmp_path / f"{case}.csv", hotrod_log.time, hotrod_log.cv, scale * hotrod_log.pv + offset)
+    status, out, _ = run_cli(capsys, ["fit", plain, "--json", "--quiet"])
+    base = json.loads(out)
+    status_moved, out_moved, _ = run_cli(capsys, ["fit", moved, "--json", "--quiet"])
+    got = json.loads(out_moved)
+    assert status == status_moved == 0 and got["solver"]["success"]
+    p, q = base["params"], got["params"]
+    # truth: the transformation's analytic effect on the parameters (PV_TRANSFORMS)
+    assert q["gain"] == pytest.approx(scale * p["gain"], rel=PV_TRANSFORM_RTOL)
+    assert q["ambient"] == pytest.approx(scale * p["ambient"] + offset, rel=PV_TRANSFORM_RTOL)
+    for name in ("tau1", "tau2", "dead_time"):
+        assert q[name] == pytest.approx(p[name], rel=PV_TRANSFORM_RTOL), name
+    # the uncertainty scales with the PV (its relative size is the data's, not the offset's)
+    assert got["stderr"]["gain"] == pytest.approx(abs(scale) * base["stderr"]["gain"], rel=1e-2)
