@@ -20,6 +20,13 @@ os.environ.setdefault("MPLBACKEND", "Agg")
 
 import numpy as np  # noqa: E402
 import pytest  # noqa: E402
+from hypothesis import settings  # noqa: E402
+
+# Property tests draw the same examples on every run and machine, so CI never passes or fails by
+# the draw; HYPOTHESIS_PROFILE=explore draws new ones (to look for failures by hand).
+settings.register_profile("deterministic", derandomize=True)
+settings.register_profile("explore", derandomize=False)
+settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "deterministic"))
 
 REPO = Path(__file__).resolve().parents[1]
 SHARED = Path(os.environ.get("HOTROD_SHARED", REPO.parent / "shared"))

@@ -46,7 +46,7 @@ for ODE" (1983) for multiple shooting in parameter estimation.
 
 Building and caching
 --------------------
-An NLP (:class:`ShootingProblem`) depends only on a :class:`ProblemKey` -- model, number
+An NLP (:class:`ShootingProblem`, in :mod:`hotrod_nlp.ident.transcription`) depends only on a :class:`ProblemKey` -- model, number
 of samples, hold, initial condition, RK4 steps -- and is kept in a bounded cache
 (:class:`ProblemCache`, :func:`get_problem`); the data of a fit are NLP parameters, so
 another log of the same length, another integer delay or other weights re-solve the
@@ -59,7 +59,6 @@ from __future__ import annotations
 
 import math
 import time as _time
-from collections import OrderedDict
 from dataclasses import dataclass, field, replace
 from typing import Callable, Mapping
 
@@ -69,9 +68,11 @@ import numpy as np
 from hotrod_nlp.errors import HotrodError, LogError, OptionError
 from hotrod_nlp.ident import arx_search
 from hotrod_nlp.ident.fit_warnings import PHI_AT_BOUND, SINGULAR_CONDITION, FitFacts, fit_warnings, severity
-from hotrod_nlp.ident.integrate import delayed_inputs, rk4_piece, substeps_for
+from hotrod_nlp.ident.integrate import substeps_for
 from hotrod_nlp.ident.models import DEAD_TIME, PV_UNIT_POWERS, SOPDT, Model
-from hotrod_nlp.ident.separable import Element, SeparableNLP
+from hotrod_nlp.ident.transcription import (DEFAULT_MAX_ITER, HOLDS, INITIAL_CONDITIONS, PROBLEM_CACHE_SIZE,
+                                            ProblemCache, ProblemKey, ShootingProblem, cached_problems, get_problem,
+                                            problem_cache)
 from hotrod_nlp.io import require_excitation
 
 __all__ = [
@@ -96,16 +97,7 @@ __all__ = [
     "PV_OFFSET_RATIO_LIMIT",
 ]
 
-#: The CV between samples: zero-order hold (as a PLC output) or linear interpolation (``fit(hold=...)``).
-HOLDS = ("zoh", "linear")
-#: The initial state: steady at the first CV, estimated, or every state at the first PV (``fit(ic=...)``).
-INITIAL_CONDITIONS = ("steady", "free", "rest")
 
-#: IPOPT iteration limit per solve (``fit(max_iter=...)``).
-DEFAULT_MAX_ITER = 300
-#: Most NLPs :data:`problem_cache` keeps, the least recently used dropped first.  The whole
-#: pipeline on one log builds four (the SOPDT and three extensions of the diagnosis).
-PROBLEM_CACHE_SIZE = 16
 #: A start of the dead-time fraction is kept this far inside [0, 1]: an interior-point solve
 #: started on the bound of the fraction would first have to push it off.
 FRACTION_START_MARGIN = 0.02
@@ -121,10 +113,6 @@ PINV_RCOND = 1e-12
 ACF_CUTOFF = 0.05
 #: Start values are lifted this much (relative) above a lower bound, off the bound.
 START_ABOVE_BOUND = 1e-9
-#: Newton's method for the steady state: at most this many iterations, until the step is below
-#: this relative tolerance.
-STEADY_STATE_ITERATIONS = 50
-STEADY_STATE_TOLERANCE = 1e-12
 #: A time constant of a model without lags, and the scale of a time parameter starting at 0, in
 #: sample periods.
 DEFAULT_LAG_SAMPLES = 10
@@ -150,34 +138,6 @@ MIN_SAMPLES_PER_PARAMETER = 10
 #: bit (the Hot Rod: spread 132 degF, mean 2.4 spreads).
 PV_SPREAD_LIMITS = (1e-3, 1e6)
 PV_OFFSET_RATIO_LIMIT = 1e2
-#: IPOPT's wall-time limit per solve is WALL_TIME_BASE + WALL_TIME_PER_SAMPLE * n seconds: a badly
-#: posed extension must end with a status, never hang the caller.
-WALL_TIME_BASE = 60.0
-WALL_TIME_PER_SAMPLE = 0.01
-
-# IPOPT's options for every solve, in the order they are set; the iteration limit and the wall
-# time are added per problem (see _ipopt_options).
-_IPOPT_TOLERANCES = {"ipopt.tol": 1e-9, "ipopt.acceptable_tol": 1e-6}
-# The same NLP for re-solves near a known solution (the next integer delay): start from its
-# primal-dual point with a small barrier parameter instead of IPOPT's cold start.
-_WARM_START_OPTIONS = {"ipopt.warm_start_init_point": "yes", "ipopt.mu_init": 1e-5,
-                       "ipopt.warm_start_bound_push": 1e-6, "ipopt.warm_start_mult_bound_push": 1e-6}
-
-
-def _ipopt_options(n: int, max_iter: int) -> dict:
-    """IPOPT's options for an NLP of ``n`` samples with iteration limit ``max_iter``."""
-    return {
-        "ipopt.print_level": 0,
-        "print_time": False,
-        "ipopt.sb": "yes",
-        **_IPOPT_TOLERANCES,
-        "ipopt.max_iter": int(max_iter),
-        "ipopt.linear_solver": "mumps",
-        # QAMD ordering treats the dense parameter rows of the KKT matrix as quasi-dense:
-        # 1.6x faster than MUMPS's automatic choice at N = 16000
-        "ipopt.mumps_pivot_order": 6,
-        "ipopt.max_wall_time": float(WALL_TIME_BASE + WALL_TIME_PER_SAMPLE * n),
-    }
 
 
 def _start_fraction(phi):
@@ -215,333 +175,6 @@ class SolverInfo:
         """The JSON ``solver`` object."""
         return {"status": self.status, "success": self.success, "iterations": self.iterations,
                 "seconds": self.seconds, "attempts": self.attempts, "fallback": self.fallback}
-
-
-class ShootingProblem:
-    """The multiple-shooting NLP for one model, data length, hold and initial condition.
-
-    Built once; :meth:`solvers` gives IPOPT on it, which re-solves it with new data passed
-    as NLP parameters (PV, weights, the input shifted by the integer delay, scales).
-
-    Parameters
-    ----------
-    model : Model
-    n : int
-        Number of samples.
-    hold : {"zoh", "linear"}
-        Input between samples.
-    ic : {"steady", "free", "rest"}
-        Initial condition: steady state at the first (delayed) CV, estimated,
-        or every state at the first PV.
-    substeps : int
-        RK4 steps per piece of each interval.
-    max_iter : int
-        Iteration limit of the solvers built with the NLP (others are built on first use).
-    """
-
-    def __init__(self, model: Model, n: int, *, hold: str = "zoh", ic: str = "steady", substeps: int = 1,
-                 max_iter: int = DEFAULT_MAX_ITER):
-        if hold not in HOLDS:
-            raise OptionError(f"unknown hold {hold!r}; choose one of {', '.join(HOLDS)}")
-        if ic not in INITIAL_CONDITIONS:
-            raise OptionError(f"unknown initial condition {ic!r}; choose one of {', '.join(INITIAL_CONDITIONS)}")
-        if n < 3:
-            raise OptionError(f"need at least 3 samples to fit, got {n}")
-        self.model, self.n, self.hold, self.ic, self.substeps = model, n, hold, ic, substeps
-        self.nx = len(model.states)
-        self.np = len(model.parameters)
-        self._solvers: dict[int, tuple] = {}
-        self._sim_cache: dict[int, ca.Function] = {}
-        t_build = _time.perf_counter()
-        self._build_interval()
-        self._build_nlp()
-        self.solvers(max_iter)
-        self.build_seconds = _time.perf_counter() - t_build
-
-    # -- the interval map -------------------------------------------------------------------------
-    def _build_interval(self):
-        """F(x_k, p, phi, u_before, u_at, u_after, t_k, h) -> x_{k+1} in physical units."""
-        model, nx = self.model, self.nx
-        x = ca.SX.sym("x", nx)
-        p = ca.SX.sym("p", self.np)
-        phi = ca.SX.sym("phi")
-        u_before, u_at, u_after = ca.SX.sym("u_before"), ca.SX.sym("u_at"), ca.SX.sym("u_after")
-        tk, h = ca.SX.sym("t_k"), ca.SX.sym("h")
-        pd = {name: p[i] for i, name in enumerate(model.parameter_names)}
-        first, second = phi * h, (1 - phi) * h
-        if self.hold == "zoh":
-            # piece 1: input of sample k-m-1 for phi*h, piece 2: sample k-m for the rest
-            x_mid = rk4_piece(model.rhs, x, u_before, u_before, pd, tk, first, self.substeps)
-            x_end = rk4_piece(model.rhs, x_mid, u_at, u_at, pd, tk + first, second, self.substeps)
-        else:
-            # linear interpolation: the delayed input is linear on each piece, breakpoint at sample
-            # k-m; u_start / u_end are the delayed input at t_k and at t_k+1
-            u_start = u_before + (1 - phi) * (u_at - u_before)
-            u_end = u_at + (1 - phi) * (u_after - u_at)
-            x_mid = rk4_piece(model.rhs, x, u_start, u_at, pd, tk, first, self.substeps)
-            x_end = rk4_piece(model.rhs, x_mid, u_at, u_end, pd, tk + first, second, self.substeps)
-        self.F = ca.Function("F", [x, p, phi, u_before, u_at, u_after, tk, h], [x_end])
-        u0 = ca.SX.sym("u0")
-        self.rhs_fn = ca.Function("rhs", [x, u0, p, tk], [ca.vertcat(*model.rhs(ca.vertsplit(x), u0, pd, tk))])
-        self.y_fn = ca.Function("y", [x, p], [model.y(ca.vertsplit(x), pd)])
-        ineq = model.inequalities(pd) if model.inequalities else []
-        self.ineq_fn = ca.Function("ineq", [p], [ca.vertcat(*ineq) if ineq else ca.SX(0, 1)])
-        self.n_ineq = len(ineq)
-
-    # -- the NLP ----------------------------------------------------------------------------------
-    # NLP parameters (data and scales; changing them never rebuilds the NLP), in this order.
-    # Entries marked per-sample / per-interval hold one value per sample / interval.
-    _PARAMETER_LAYOUT = (("pv", "sample"), ("weight", "sample"), ("u_before", "interval"),
-                         ("u_at", "interval"), ("u_after", "interval"), ("t_start", "interval"),
-                         ("h", 1), ("p_scale", "npar"), ("x_offset", 1), ("x_scale", 1),
-                         ("u_first", 1), ("pv_first", 1), ("ic_scale", 1))
-
-    # Decision variables, in this order: scaled parameters, the dead-time fraction, then the
-    # scaled state of node 0, node 1, ...  Ordering the states by time keeps the constraint
-    # Jacobian block-banded (each continuity block touches nodes k and k+1 only) plus a dense
-    # strip of parameter columns, which MUMPS factorises in O(N).
-    def _node(self, k):
-        """Decision-variable columns of the states of nodes ``k`` (one row per node)."""
-        return self.np + 1 + np.asarray(k)[:, None] * self.nx + np.arange(self.nx)
-
-    def _layout_parameters(self):
-        """Positions of each entry of :attr:`_PARAMETER_LAYOUT` in the NLP parameter vector."""
-        sizes = {"sample": self.n, "interval": self.n - 1, "npar": self.np}
-        self._layout, pos = {}, 0
-        for name, kind in self._PARAMETER_LAYOUT:
-            size = sizes.get(kind, kind)
-            self._layout[name] = (np.arange(pos, pos + size), kind)
-            pos += size
-        self.n_P = pos
-
-    def _data(self, count, *names):
-        """Data index rows: per-sample / per-interval entries by instance, shared ones repeated."""
-        cols = []
-        for name in names:
-            idx, kind = self._layout[name]
-            cols.append(idx[:count, None] if kind in ("sample", "interval") else np.tile(idx, (count, 1)))
-        return np.hstack(cols)
-
-    def _residual_elements(self):
-        """The squared residual (objective) and the weighted residual (Gauss-Newton) elements.
-
-        z = (p~, x~_k); d = (pv_k, weight_k, x_offset, x_scale, p_scale).
-        """
-        n, npar = self.n, self.np
-        z, d = ca.SX.sym("z", npar + self.nx), ca.SX.sym("d", 4 + npar)
-        resid = (self.y_fn(d[2] + d[3] * z[npar:], z[:npar] * d[4:]) - d[0]) / d[3]
-        residual_vars = np.hstack([np.tile(np.arange(npar), (n, 1)), self._node(np.arange(n))])
-        residual_data = np.hstack([self._data(n, "pv", "weight"), self._data(n, "x_offset", "x_scale", "p_scale")])
-        objective = Element(ca.Function("residual2", [z, d], [d[1] * resid**2]), residual_vars, residual_data)
-        # the weighted residual in PV units, for the Gauss-Newton covariance
-        residual = Element(ca.Function("residual", [z, d], [ca.sqrt(d[1]) * resid * d[3]]),
-                           residual_vars, residual_data)
-        return objective, residual
-
-    def _continuity_element(self):
-        """x_{k+1} = F(x_k, ...) scaled: z = (p~, phi, x~_k, x~_k+1); d = (u's, t_k, h, x_offset, x_scale, p_scale)."""
-        n, nx, npar = self.n, self.nx, self.np
-        z, d = ca.SX.sym("z", npar + 1 + 2 * nx), ca.SX.sym("d", 7 + npar)
-        xk = d[5] + d[6] * z[npar + 1: npar + 1 + nx]
-        xk1 = d[5] + d[6] * z[npar + 1 + nx:]
-        x_end = self.F(xk, z[:npar] * d[7:], z[npar], d[0], d[1], d[2], d[3], d[4])
-        k_int = np.arange(n - 1)
-        return Element(
-            ca.Function("continuity", [z, d], [(x_end - xk1) / d[6]]),
-            np.hstack([np.tile(np.arange(npar), (n - 1, 1)), np.full((n - 1, 1), npar), self._node(k_int),
-                       self._node(k_int + 1)]),
-            np.hstack([self._data(n - 1, "u_before", "u_at", "u_after", "t_start"),
-                       self._data(n - 1, "h", "x_offset", "x_scale", "p_scale")]),
-        )
-
-    def _initial_condition_element(self):
-        """The initial-condition constraint (None for ``ic="free"``)."""
-        nx, npar, ip = self.nx, self.np, np.arange(self.np)
-        if self.ic == "steady":
-            # steady state at the first delayed input, scaled to state units by a time scale
-            z, d = ca.SX.sym("z", npar + nx), ca.SX.sym("d", 4 + npar)
-            ic = self.rhs_fn(d[2] + d[3] * z[npar:], d[0], z[:npar] * d[4:], 0) * d[1] / d[3]
-            return Element(ca.Function("ic", [z, d], [ic]), np.hstack([ip, self._node([0])[0]])[None, :],
-                           self._data(1, "u_first", "ic_scale", "x_offset", "x_scale", "p_scale"))
-        if self.ic == "rest":
-            z, d = ca.SX.sym("z", nx), ca.SX.sym("d", 3)
-            return Element(ca.Function("ic", [z, d], [(d[1] + d[2] * z - d[0]) / d[2]]), self._node([0]),
-                           self._data(1, "pv_first", "x_offset", "x_scale"))
-        return None
-
-    def _inequality_element(self):
-        """The model's inequalities, scaled by the largest parameter scale."""
-        z, d = ca.SX.sym("z", self.np), ca.SX.sym("d", self.np)
-        return Element(ca.Function("inequalities", [z, d], [self.ineq_fn(z * d) / ca.mmax(d)]),
-                       np.arange(self.np)[None, :], self._data(1, "p_scale"))
-
-    def _build_nlp(self):
-        n, nx, npar = self.n, self.nx, self.np
-        self.n_w = npar + 1 + nx * n
-        self._layout_parameters()
-        objective, self._residual_element = self._residual_elements()
-        continuity = self._continuity_element()
-        # constraint order: initial condition, continuity (node by node), model inequalities
-        ic = self._initial_condition_element()
-        constraints = ([] if ic is None else [ic]) + [continuity]
-        self.n_ic = nx if self.ic in ("steady", "rest") else 0
-        if self.n_ineq:
-            constraints.append(self._inequality_element())
-        self.n_eq = self.n_ic + nx * (n - 1)
-        self._nlp = SeparableNLP(self.n_w, self.n_P, [objective], constraints)
-        # For the Gauss-Newton covariance: Jacobians of the equality constraints and of the residuals.
-        _, jac_r = self._nlp.stack_and_jacobian([self._residual_element], n)
-        _, jac_eq = self._nlp.stack_and_jacobian(constraints[: (1 if self.n_ic else 0) + 1], self.n_eq)
-        self._jac_fn = ca.Function("gauss_newton_jacobians", [self._nlp.w, self._nlp.P], [jac_eq, jac_r])
-
-    def solvers(self, max_iter: int = DEFAULT_MAX_ITER) -> tuple:
-        """``(cold, warm)``: IPOPT on this NLP with iteration limit ``max_iter``, built on first use.
-
-        ``warm`` starts from a given primal-dual point with a small barrier parameter, for
-        re-solves near a known solution (the next integer delay).
-        """
-        max_iter = int(max_iter)
-        if max_iter not in self._solvers:
-            options = _ipopt_options(self.n, max_iter)
-            self._solvers[max_iter] = (self._nlp.solver("multiple_shooting", options),
-                                       self._nlp.solver("multiple_shooting_warm", {**options, **_WARM_START_OPTIONS}))
-        return self._solvers[max_iter]
-
-    def gauss_newton_jacobians(self, w, P):
-        """Sparse Jacobians, at decision vector ``w`` and NLP parameters ``P``, of the equality
-        constraints and of the weighted residuals (PV units), with respect to ``w``."""
-        return self._jac_fn(w, P)
-
-    # -- data -> NLP parameters ---------------------------------------------------------------------
-    def shifted_inputs(self, cv: np.ndarray, m: int):
-        """u_{k-m-1}, u_{k-m}, u_{k-m+1} for k = 0..n-2; before the record the input holds its first value."""
-        return delayed_inputs(cv, m)
-
-    def parameter_vector(self, data: "_Data", m: int, p_scale: np.ndarray) -> np.ndarray:
-        """The NLP parameters (:attr:`_PARAMETER_LAYOUT`) for ``data`` at integer delay ``m``."""
-        u_before, u_at, u_after = self.shifted_inputs(data.cv, m)
-        return np.concatenate([
-            data.pv, data.weight, u_before, u_at, u_after, data.t_start, [data.h], p_scale,
-            [data.x_offset, data.x_scale, data.cv[0], data.pv[0], data.ic_scale],
-        ])
-
-    # -- simulation with numbers ----------------------------------------------------------------------
-    def simulator(self, n: int) -> ca.Function:
-        """X_1..X_{n-1} from x_0 (a mapaccum of the interval map), cached per length."""
-        if n not in self._sim_cache:
-            self._sim_cache[n] = self.F.mapaccum("sim", n - 1)
-        return self._sim_cache[n]
-
-    def simulate_states(self, x0, params_vec, phi, cv, m, h, t0=0.0):
-        """States at every sample (columns) from ``x0``, driven by ``cv`` delayed by ``(m + phi) h``."""
-        n = len(cv)
-        k = np.arange(n - 1)
-        u_before, u_at, u_after = delayed_inputs(cv, m)
-        t_start = t0 + h * k
-        sim = self.simulator(n)
-        Xs = sim(x0, ca.repmat(params_vec, 1, n - 1), ca.repmat(phi, 1, n - 1),
-                 u_before[None, :], u_at[None, :], u_after[None, :], t_start[None, :],
-                 ca.repmat(h, 1, n - 1))
-        return np.hstack([np.reshape(x0, (-1, 1)), np.array(Xs)])
-
-    def output(self, X, params_vec):
-        """The model's PV for every column of states ``X``."""
-        return np.array(self.y_fn.map(X.shape[1])(X, ca.repmat(params_vec, 1, X.shape[1]))).ravel()
-
-    def steady_state(self, u, params_vec, guess):
-        """Solve rhs(x, u, p) = 0 by Newton's method from ``guess`` (works for every model here)."""
-        x = ca.SX.sym("x", self.nx)
-        r = self.rhs_fn(x, u, params_vec, 0.0)
-        newton = ca.Function("newton", [x], [r, ca.jacobian(r, x)])
-        xk = np.array(guess, dtype=float).reshape(-1)
-        for _ in range(STEADY_STATE_ITERATIONS):
-            res, jac = newton(xk)
-            res, jac = np.array(res).ravel(), np.array(jac)
-            try:
-                step = np.linalg.solve(jac, -res)
-            except np.linalg.LinAlgError:
-                break
-            xk = xk + step
-            if np.max(np.abs(step)) < STEADY_STATE_TOLERANCE * (1 + np.max(np.abs(xk))):
-                break
-        return xk
-
-
-# ---------------------------------------------------------------------------------------------------
-# The problem cache
-
-@dataclass(frozen=True)
-class ProblemKey:
-    """What a :class:`ShootingProblem` is built for (the data are NLP parameters, not part of it)."""
-
-    model: Model
-    n: int
-    hold: str = "zoh"
-    ic: str = "steady"
-    substeps: int = 1
-
-
-class ProblemCache:
-    """Built NLPs by :class:`ProblemKey`, at most ``max_size``, the least recently used dropped first.
-
-    Parameters
-    ----------
-    max_size : int
-        Most NLPs kept (default :data:`PROBLEM_CACHE_SIZE`).
-
-    Attributes
-    ----------
-    built : int
-        NLPs this cache has built (a dropped and rebuilt one counts twice; :meth:`clear` keeps it).
-    """
-
-    def __init__(self, max_size: int = PROBLEM_CACHE_SIZE):
-        if int(max_size) < 1:
-            raise ValueError(f"a problem cache holds at least one NLP, not {max_size}")
-        self.max_size = int(max_size)
-        self.built = 0
-        self._problems: OrderedDict[ProblemKey, ShootingProblem] = OrderedDict()
-
-    def get(self, key: ProblemKey) -> ShootingProblem:
-        """The NLP for ``key``: the cached one, or a new one built now (and cached)."""
-        problem = self._problems.get(key)
-        if problem is not None:
-            self._problems.move_to_end(key)
-            return problem
-        problem = ShootingProblem(key.model, key.n, hold=key.hold, ic=key.ic, substeps=key.substeps)
-        self.built += 1
-        self._problems[key] = problem
-        while len(self._problems) > self.max_size:
-            self._problems.popitem(last=False)
-        return problem
-
-    def clear(self) -> None:
-        """Drop every cached NLP."""
-        self._problems.clear()
-
-    def __len__(self) -> int:
-        return len(self._problems)
-
-    def __contains__(self, key) -> bool:
-        return key in self._problems
-
-
-#: The process's NLP cache, used by :func:`fit` and :func:`get_problem`.
-problem_cache = ProblemCache()
-
-
-def get_problem(model: Model, n: int, *, hold="zoh", ic="steady", substeps=1,
-                max_iter=DEFAULT_MAX_ITER) -> ShootingProblem:
-    """The cached :class:`ShootingProblem` for this model shape (built on first use), with its
-    solvers for ``max_iter`` ready."""
-    problem = problem_cache.get(ProblemKey(model, n, hold, ic, substeps))
-    problem.solvers(max_iter)
-    return problem
-
-
-def cached_problems() -> int:
-    """How many NLPs this process has built (one per model shape; see :func:`get_problem`)."""
-    return problem_cache.built
 
 
 # ---------------------------------------------------------------------------------------------------
