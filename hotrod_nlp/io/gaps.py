@@ -107,7 +107,7 @@ def longest(segments) -> Log:
     best = max(segments, key=lambda s: s.n)
     kept = (f"kept the longest of {len(segments)} segments ({best.n} samples; others: "
             f"{', '.join(str(s.n) for s in segments if s is not best)})")
-    return Log(best.time, best.cv, best.pv, best.names, best.units, best.source, best.notes + (kept,))
+    return Log(best.time, best.cv, best.pv, best.names, best.units, best.source, best.notes + (kept,), best.filled)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -312,7 +312,10 @@ def _gap_segments(path, grid, full_cv, full_pv, grid_lines, names, units, notes,
         if len(bounds) > 1:
             seg_notes.append(f"segment of lines {int(grid_lines[a])}..{int(grid_lines[b - 1])}: the record was split "
                              f"at {len(bounds) - 1} gap(s) longer than max_gap = {opts.max_gap:g} s")
-        logs.append(Log(grid.time[a:b], fill_cv[a:b], fill_pv[a:b], names, units, path, tuple(seg_notes)))
+        # the values filled inside this segment (long gaps lie between segments, never inside one)
+        filled_here = int(np.isnan(full_cv[a:b]).sum() + np.isnan(full_pv[a:b]).sum())
+        logs.append(Log(grid.time[a:b], fill_cv[a:b], fill_pv[a:b], names, units, path, tuple(seg_notes),
+                        filled_here))
     if not logs:
         raise LogError(f"every segment between gaps is shorter than {MIN_SAMPLES} samples", path=path,
                        line=int(grid_lines[0]), fix="raise --max-gap (max_gap=S) to fill the gaps")

@@ -78,6 +78,9 @@ class Log:
         The file the log was read from.
     notes : tuple of str
         What the loader did to the data (resampled, masked, interpolated, jitter accepted...).
+    filled : int
+        How many of this log's CV and PV values the loader filled across gaps (``max_gap``);
+        0 for a log built from arrays.  A slice starts again from 0.
     """
 
     time: np.ndarray
@@ -87,6 +90,7 @@ class Log:
     units: dict = field(default_factory=lambda: {"time": "s", "cv": None, "pv": None})
     source: str | None = None
     notes: tuple = ()
+    filled: int = 0
 
     def __post_init__(self):
         for k in ("time", "cv", "pv"):
@@ -147,7 +151,7 @@ class Log:
                 raise LogError(f"new {role} has {values.size} samples, the log has {self.n}", path=self.source,
                                fix="pass an array of the log's length")
             require_finite(values, role, self.names[1 if role == "cv" else 2], self.source)
-        return Log(self.time, new_cv, new_pv, self.names, dict(self.units), self.source, self.notes)
+        return Log(self.time, new_cv, new_pv, self.names, dict(self.units), self.source, self.notes, self.filled)
 
     def summary(self) -> str:
         """One paragraph: size, period, ranges and the loader's notes."""

@@ -11,8 +11,6 @@ nothing for it.
 
 from __future__ import annotations
 
-import re
-
 from hotrod_nlp.errors import LogError
 
 __all__ = ["MAX_FILLED_FRACTION", "filled_share", "refuse_invented_record"]
@@ -20,18 +18,10 @@ __all__ = ["MAX_FILLED_FRACTION", "filled_share", "refuse_invented_record"]
 #: Largest share of the record's CV and PV values that gap filling may invent.
 MAX_FILLED_FRACTION = 0.25
 
-#: The loader's note on filled values (hotrod_nlp/io/gaps.py, ``_gap_segments``): its count is the
-#: number of CV and PV values filled.  tests/test_reliability.py fails when the note changes.
-_FILLED_NOTE = re.compile(r"^(\d+) missing sample value\(s\) filled across gaps")
-
-
 def filled_share(log) -> float:
-    """The share of the log's CV and PV values (2 n of them) that the loader filled across gaps; 0 when none."""
-    for note in getattr(log, "notes", ()) or ():
-        found = _FILLED_NOTE.match(note)
-        if found:
-            return int(found.group(1)) / (2 * log.n)
-    return 0.0
+    """The share of the log's CV and PV values (2 n of them) that the loader filled across gaps
+    (:attr:`hotrod_nlp.io.Log.filled`); 0 when none."""
+    return log.filled / (2 * log.n)
 
 
 def refuse_invented_record(log, max_gap, option: str = "--max-gap"):
