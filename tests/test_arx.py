@@ -332,3 +332,14 @@ def test_search_falls_back_to_constrained(noisy_log):
     # the chosen constrained model comes within a factor 2 of it (measured 2.36)
     true_mse = np.mean((noisy_log.pv - arx.simulate_sopdt(noisy_log.cv, 2.0, 40.0, 2.0, 5.0, 50.0)) ** 2)
     assert true_mse <= s.best.mse_1s < 2 * true_mse
+
+
+def test_search_finds_a_reverse_acting_process(hotrod_log):
+    # Truth: PV -> 228 - PV maps every least-squares ARX fit's gain G to -G and keeps its poles, so the
+    # mirrored log's search must pick the same (T, d) with the negated gain and the same mse_1s
+    # (1e-9: float rounding of the mirrored regression)
+    plain = arx_search.search_arx(hotrod_log)
+    mirrored = arx_search.search_arx(hotrod_log.with_arrays(pv=228.0 - hotrod_log.pv))
+    assert (mirrored.best.T, mirrored.best.d) == (plain.best.T, plain.best.d)
+    assert mirrored.best.gain == pytest.approx(-plain.best.gain, rel=1e-9)
+    assert mirrored.best.mse_1s == pytest.approx(plain.best.mse_1s, rel=1e-9)

@@ -322,7 +322,7 @@ def _grid_mse_1s(cv, pv, gain, tau1, tau2, dead, ambient, h):
     return sse / n
 
 
-def search_arx(log, T_values=None, d_values=None, *, gain_sign: float = 1.0) -> ArxSearch:
+def search_arx(log, T_values=None, d_values=None, *, gain_sign: float | None = None) -> ArxSearch:
     """Search T and d: rank every ARX fit by ``mse_1s``, comparable across T.
 
     Parameters
@@ -331,8 +331,9 @@ def search_arx(log, T_values=None, d_values=None, *, gain_sign: float = 1.0) -> 
     T_values, d_values : iterable of int, optional
         Grid to try; default :func:`default_search_ranges`.  Pairs that leave
         fewer than ``MIN_REGRESSION_ROWS`` regression rows are skipped.
-    gain_sign : {+1, -1}
-        Expected sign of the static gain; other candidates are not physical.
+    gain_sign : {+1, -1} or None
+        Expected sign of the static gain; other candidates are not physical.  None (the default):
+        the sign the data show (:func:`detect_gain_sign`, from the same grid of fits).
 
     Returns
     -------
@@ -354,7 +355,7 @@ def search_arx(log, T_values=None, d_values=None, *, gain_sign: float = 1.0) -> 
     return search_arx_checked(log, T_values, d_values, gain_sign=gain_sign)
 
 
-def search_arx_checked(log, T_values=None, d_values=None, *, gain_sign: float = 1.0) -> ArxSearch:
+def search_arx_checked(log, T_values=None, d_values=None, *, gain_sign: float | None = None) -> ArxSearch:
     """:func:`search_arx` on a log its caller has checked with ``require_excitation`` (the fit's start)."""
     T_values, d_values, rule = _search_grid(log, T_values, d_values)
     cv, pv = np.asarray(log.cv, dtype=float), np.asarray(log.pv, dtype=float)
@@ -365,7 +366,11 @@ def search_arx_checked(log, T_values=None, d_values=None, *, gain_sign: float = 
                           f"{n} samples (fix: smaller T or d values)")
     theta, ok, Ts, ds, npts = grid
     ise = np.where(ok, _grid_free_run_ise(cv, pv, theta, Ts, ds, npts), np.nan)
-    physical, gain, tau1, tau2, dead, ambient, mse = _grid_continuous(cv, pv, h, grid, gain_sign)
+    if gain_sign is None:
+        gain_sign, continuous = _sign_of_grid(cv, pv, h, grid)
+    else:
+        continuous = _grid_continuous(cv, pv, h, grid, gain_sign)
+    physical, gain, tau1, tau2, dead, ambient, mse = continuous
     candidates = tuple(ArxCandidate(*row) for row in zip(
         Ts.tolist(), ds.tolist(), ise.tolist(), mse.tolist(), physical.tolist(), gain.tolist(),
         tau1.tolist(), tau2.tolist(), dead.tolist(), ambient.tolist()))
@@ -406,11 +411,19 @@ def detect_gain_sign(log, T_values=None, d_values=None) -> float:
     grid = _grid_regressions(cv, pv, T_values, d_values)
     if grid is None:
         return 1.0
+    return _sign_of_grid(cv, pv, float(log.sample_period), grid)[0]
+
+
+def _sign_of_grid(cv, pv, h, grid) -> tuple:
+    """``(sign, continuous equivalents for that sign)`` of a grid of least-squares fits: the sign whose
+    best physical candidate has the smaller ``mse_1s`` (``+1`` on a tie or when neither has one)."""
+    continuous = {sign: _grid_continuous(cv, pv, h, grid, sign) for sign in (1.0, -1.0)}
     best = {}
-    for sign in (1.0, -1.0):
-        mse = _grid_continuous(cv, pv, float(log.sample_period), grid, sign)[-1]
+    for sign, results in continuous.items():
+        mse = results[-1]
         best[sign] = float(np.min(mse[np.isfinite(mse)])) if np.isfinite(mse).any() else np.inf
-    return -1.0 if best[-1.0] < best[1.0] else 1.0
+    sign = -1.0 if best[-1.0] < best[1.0] else 1.0
+    return sign, continuous[sign]
 
 
 def _search_grid(log, T_values, d_values) -> tuple:

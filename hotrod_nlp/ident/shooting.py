@@ -459,13 +459,13 @@ def _arx_start(log, model: Model) -> dict:
     T_all, d_all, _ = arx_search.default_search_ranges(log)
     T_values = sorted({int(round(v)) for v in np.geomspace(T_all[0], T_all[-1], _START_GRID_POINTS)})
     d_values = sorted({int(round(v)) for v in np.linspace(d_all[0], d_all[-1], _START_GRID_POINTS)})
-    # a reverse-acting process (the PV falls when the CV rises) starts from a negative gain
-    sign = arx_search.detect_gain_sign(log, T_values, d_values)
+    # the search takes the gain's sign from the data: a reverse-acting process (the PV falls when
+    # the CV rises) starts from a negative gain
     try:
-        start = dict(arx_search.search_arx_checked(log, T_values, d_values, gain_sign=sign).best.continuous_start())
+        start = dict(arx_search.search_arx_checked(log, T_values, d_values).best.continuous_start())
     except HotrodError:
         # no physical ARX model on any (T, d): a crude start from the record itself
-        start = _crude_start(log, sign)
+        start = _crude_start(log, arx_search.detect_gain_sign(log, T_values, d_values))
     if "tau3" in model.parameter_names and "tau3" not in start:
         # a third lag starts as a quarter of the ARX's faster lag, which keeps the other three quarters
         start["tau3"] = start["tau2"] / 4
