@@ -129,8 +129,8 @@ def _pid_table(t, units):
         + ". See docs/tune.md.")
 
 
-#: Labels of the instruction entries that are not fields of a form (the RS500's control-block words).
-_ENTRY_LABELS = {"update_s": "loop update (s)", "words_rg1": "words (RG = 1)", "in_range": "in range"}
+#: Label of the loop update every instruction entry has (the block entries declare theirs).
+_UPDATE_LABEL = "loop update (s)"
 
 
 def _entry_cell(value) -> str:
@@ -145,7 +145,8 @@ def _instruction_rows(instruction, entry) -> list:
     (form,) = instruction.forms
     rows = [["", f"{f.label} ({f.unit or 'unitless'})", fmt(entry[f.key], 6)] for f in form.fields]
     fields = {f.key for f in form.fields}
-    rows += [["", _ENTRY_LABELS.get(key, key), fmt(value, 4) if key == "update_s" else _entry_cell(value)]
+    labels = {"update_s": _UPDATE_LABEL, **instruction.block_labels}
+    rows += [["", labels.get(key, key), fmt(value, 4) if key == "update_s" else _entry_cell(value)]
              for key, value in entry.items() if key not in fields]
     rows[0][0] = instruction.name
     return rows

@@ -41,7 +41,7 @@ iterates the registry.  Adding an instruction is one declaration here (docs/tune
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Callable
 
 from hotrod_nlp.errors import OptionError
@@ -258,6 +258,8 @@ class PLCInstruction:
     line : callable or None
         ``(entry, plc) -> str``: the line ``hotrod tune`` prints for the entry (``plc`` is the
         whole :func:`plc_settings` dict); by default ``label: form fields; form fields``.
+    block_labels : dict
+        Report labels of the :attr:`block` entries (key -> label).
     """
 
     key: str
@@ -269,6 +271,7 @@ class PLCInstruction:
     flat: bool = False
     block: Callable[[float, float, float, float], dict] | None = None
     line: Callable[[dict, dict], str] | None = None
+    block_labels: dict = field(default_factory=dict)
 
     def __post_init__(self):
         if self.flat and len(self.forms) != 1:
@@ -327,7 +330,8 @@ RS500_PID = PLCInstruction(
     gain=lambda k, sc: rs500_gain(k, sc.pv_span, sc.input_counts, sc.output_counts, sc.cv_span),
     forms=(PLCForm("dependent", (PLCField("kc", "Kc"), PLCField("ti_min", "Ti", "min/repeat"),
                                  PLCField("td_min", "Td", "min")), _dependent),),
-    flat=True, block=_rs500_block, line=_rs500_line)
+    flat=True, block=_rs500_block, line=_rs500_line,
+    block_labels={"words_rg1": "words (RG = 1)", "in_range": "in range"})
 
 #: Logix 5000 PID: gains on % of span; independent Ki in 1/s, Kd in s.
 LOGIX_PID = PLCInstruction(
