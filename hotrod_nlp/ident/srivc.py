@@ -141,23 +141,36 @@ SUPPORTED_MODELS = {"fopdt": 1, "sopdt": 2, "sopdt3": 2}
 
 # --------------------------------------------------------------------------- exact filtering
 
-def _expm(M: np.ndarray) -> np.ndarray:
-    """Matrix exponential of a small matrix: scaling and squaring of a Taylor series.
+def _expm_many(mats) -> list:
+    """Matrix exponentials of small square matrices (sizes may differ), in one batched evaluation.
 
-    With ``||M / 2^s|| < 0.5`` the 14-term series is exact to round-off (the remainder is below
-    ``0.5^15 / 15! = 2e-17``); the matrices here are at most 6 x 6.
+    Each matrix is padded with zero rows and columns to the largest size (the exponential of
+    ``diag(M, 0)`` is ``diag(e^M, I)``, so the leading block is exactly ``e^M``), then the stack
+    is scaled by ``2^s`` until every norm is below :data:`_EXPM_NORM` and its 14-term Taylor
+    series squared ``s`` times.  With ``||M / 2^s|| < 0.5`` the series is exact to round-off
+    (the remainder is below ``0.5^15 / 15! = 2e-17``); the matrices here are at most 6 x 6.
     """
-    norm = float(np.max(np.sum(np.abs(M), axis=1))) if M.size else 0.0
+    sizes = [M.shape[0] for M in mats]
+    size = max(sizes)
+    A = np.zeros((len(mats), size, size))
+    for j, M in enumerate(mats):
+        A[j, :sizes[j], :sizes[j]] = M
+    norm = float(np.max(np.sum(np.abs(A), axis=2))) if size else 0.0
     s = max(0, int(math.ceil(math.log2(norm / _EXPM_NORM)))) if norm > _EXPM_NORM else 0
-    A = M / (2.0 ** s)
-    term = np.eye(M.shape[0])
+    A = A / (2.0 ** s)
+    term = np.broadcast_to(np.eye(size), A.shape).copy()
     out = term.copy()
     for k in range(1, _TAYLOR_TERMS + 1):
         term = term @ A / k
-        out = out + term
+        out += term
     for _ in range(s):
         out = out @ out
-    return out
+    return [out[j, :sizes[j], :sizes[j]] for j in range(len(mats))]
+
+
+def _expm(M: np.ndarray) -> np.ndarray:
+    """Matrix exponential of one small matrix (:func:`_expm_many`)."""
+    return _expm_many([np.asarray(M, dtype=float)])[0]
 
 
 def _companion(poly: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -172,7 +185,7 @@ def _companion(poly: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return F, g
 
 
-def _transfer(Phi: np.ndarray, gammas: list) -> tuple[np.ndarray, list]:
+def _transfer(Phi: np.ndarray, gammas: list) -> tuple[np.ndarray, np.ndarray]:
     r"""Denominator and the numerators (one per input, per state) of
     :math:`x_{k+1} = \Phi x_k + \sum_j \Gamma_j w_{j,k}`, state ``i`` as the output.
 
@@ -180,7 +193,7 @@ def _transfer(Phi: np.ndarray, gammas: list) -> tuple[np.ndarray, list]:
     :math:`M_k = \Phi M_{k-1} + c_k I`, the characteristic polynomial is
     :math:`z^n + c_1 z^{n-1} + \dots + c_n` and :math:`\mathrm{adj}(zI - \Phi) = \sum_{k<n} M_k z^{n-1-k}`,
     so the numerator of state ``i`` for input ``g`` has the coefficients :math:`(M_k g)_i`.
-    Returns ``den`` (z-polynomial, highest power first) and ``nums[j][i]`` (same length, leading 0).
+    Returns ``den`` (z-polynomial, highest power first) and ``nums[j, i]`` (same length, leading 0).
     """
     n = Phi.shape[0]
     coeffs = [1.0]
@@ -192,10 +205,9 @@ def _transfer(Phi: np.ndarray, gammas: list) -> tuple[np.ndarray, list]:
         if k < n:
             Ms.append(P + c * np.eye(n))
     den = np.array(coeffs)
-    nums = []
-    for g in gammas:
-        cols = np.array([M @ g for M in Ms])              # (n powers, n states)
-        nums.append([np.concatenate([[0.0], cols[:, i]]) for i in range(n)])
+    G = np.column_stack(gammas)                            # (n, inputs)
+    nums = np.zeros((G.shape[1], n, n + 1))                # [input, state, power], power 0 is 0
+    nums[:, :, 1:] = np.transpose(np.array(Ms) @ G, (2, 1, 0))
     return den, nums
 
 
@@ -207,73 +219,66 @@ def _lfilter(b, a, x):
     return lfilter(b, a, x, axis=-1)
 
 
-def _filter_zoh_delayed(u: np.ndarray, poly: np.ndarray, h: float, dead_time: float, count: int) -> np.ndarray:
-    r"""``p^i / poly(p)`` applied to the ZOH input ``u`` delayed by ``dead_time``, at the samples,
-    for ``i = 0 .. count-1`` (rows); zero initial state (``u`` is a deviation, zero before the record).
+@dataclass(frozen=True)
+class _Discrete:
+    r"""The exact sampled filters of ``1/poly(p)`` for one sample period and one delay fraction.
 
-    Over :math:`[t_k, t_{k+1})` the delayed input is :math:`u_{k-m-1}` for :math:`\varphi h`,
-    then :math:`u_{k-m}`; the state samples exactly to
-    :math:`x_{k+1} = \Phi x_k + e^{F(1-\varphi)h}\Gamma(\varphi h)\,u_{k-m-1} + \Gamma((1-\varphi)h)\,u_{k-m}`
-    with :math:`\Gamma(\tau) = \int_0^\tau e^{Fs}\,ds\,g`.
+    ``den`` is the z-denominator (the characteristic polynomial of :math:`\Phi = e^{Fh}`);
+    ``foh[i]``, ``zoh[i]`` and ``free[i]`` are the numerators of state ``i`` (:math:`p^i/\mathrm{poly}`)
+    for a first-order-hold signal, for the ZOH input delayed by the fraction ``phi`` of a sample
+    after whole samples, and for the impulse of the free response.  Two inputs of one state
+    recursion become one numerator because they are shifts of one signal: the FOH's
+    :math:`y_{k+1}` is :math:`z\,y_k` and the delayed ZOH's :math:`u_{k-m-1}` is :math:`z^{-1}u_{k-m}`.
     """
-    u = np.asarray(u, dtype=float)
-    single = u.ndim == 1
-    u = np.atleast_2d(u)
-    n_samples = u.shape[1]
-    steps = max(0.0, dead_time) / h
-    m = int(math.floor(steps))
-    phi = steps - m
-    F, g = _companion(poly)
-    n = F.shape[0]
 
-    def gamma(tau):
-        M = np.zeros((n + 1, n + 1))
-        M[:n, :n], M[:n, n] = F * tau, g * tau
-        E = _expm(M)
-        return E[:n, :n], E[:n, n]
-
-    Phi, _ = gamma(h)
-    E_late, gamma_late = gamma((1.0 - phi) * h)
-    _, gamma_early = gamma(phi * h)
-    g1 = E_late @ gamma_early         # weight of u[k-m-1]
-    g0 = gamma_late                   # weight of u[k-m]
-    den, nums = _transfer(Phi, [g0, g1])
-    w0 = np.zeros_like(u)
-    w1 = np.zeros_like(u)
-    if m < n_samples:
-        w0[:, m:] = u[:, : n_samples - m]
-    if m + 1 < n_samples:
-        w1[:, m + 1:] = u[:, : n_samples - m - 1]
-    out = np.empty((u.shape[0], count, n_samples))
-    for i in range(count):
-        out[:, i] = _lfilter(nums[0][i], den, w0) + _lfilter(nums[1][i], den, w1)
-    return out[0] if single else out
+    den: np.ndarray
+    foh: tuple
+    zoh: tuple
+    free: tuple
 
 
-def _filter_foh(y: np.ndarray, poly: np.ndarray, h: float) -> np.ndarray:
-    r"""``p^i / poly(p)`` applied to ``y`` interpolated linearly between samples, ``i = 0 .. n``
-    (rows; the last, the n-th derivative, is ``y - poly[1:] . x``); zero initial state.
+def _discretise_many(polys, h: float, phi: float) -> list:
+    r""":class:`_Discrete` of each ``poly`` (monic), from one batched matrix exponential.
 
-    With :math:`y(t_k + s) = y_k + s\,(y_{k+1}-y_k)/h` the state samples to
-    :math:`x_{k+1} = \Phi x_k + \Gamma_0 y_k + \Gamma_1 (y_{k+1} - y_k)` (Van Loan's block
-    exponential of ``[[F h, g h, 0], [0, 0, 1], [0, 0, 0]]``).
+    Per polynomial three Van Loan (1978) block exponentials: ``[[F h, g h, 0], [0, 0, 1], [0, 0, 0]]``
+    gives :math:`\Phi`, :math:`\Gamma_0 = \int_0^h e^{Fs}g\,ds` and the FOH's ramp integral
+    :math:`\Gamma_1`; ``[[F tau, g tau], [0, 0]]`` at :math:`\tau = \varphi h` and
+    :math:`(1-\varphi) h` gives :math:`e^{F\tau}` and :math:`\Gamma(\tau)`.  Over
+    :math:`[t_k, t_{k+1})` the input delayed by :math:`(m+\varphi)h` is :math:`u_{k-m-1}` for
+    :math:`\varphi h`, then :math:`u_{k-m}`, so
+    :math:`x_{k+1} = \Phi x_k + e^{F(1-\varphi)h}\Gamma(\varphi h)\,u_{k-m-1} + \Gamma((1-\varphi)h)\,u_{k-m}`;
+    with the PV linear between samples
+    :math:`x_{k+1} = \Phi x_k + (\Gamma_0 - \Gamma_1) y_k + \Gamma_1 y_{k+1}`.
     """
-    F, g = _companion(poly)
-    n = F.shape[0]
-    M = np.zeros((n + 2, n + 2))
-    M[:n, :n], M[:n, n], M[n, n + 1] = F * h, g * h, 1.0
-    E = _expm(M)
-    Phi, gamma0, gamma1 = E[:n, :n], E[:n, n], E[:n, n + 1]
-    # x_{k+1} = Phi x_k + (gamma0 - gamma1) y_k + gamma1 y_{k+1}: inputs y_k and y_{k+1}
-    den, nums = _transfer(Phi, [gamma0 - gamma1, gamma1])
-    ahead = np.concatenate([y[1:], y[-1:]])
-    out = np.empty((n + 1, y.size))
-    for i in range(n):
-        out[i] = _lfilter(nums[0][i], den, y) + _lfilter(nums[1][i], den, ahead)
-    out[n] = y - poly[1:][::-1] @ out[:n]
+    mats, shapes = [], []
+    for poly in polys:
+        F, g = _companion(np.asarray(poly, dtype=float))
+        n = F.shape[0]
+        M = np.zeros((n + 2, n + 2))
+        M[:n, :n], M[:n, n], M[n, n + 1] = F * h, g * h, 1.0
+        mats.append(M)
+        for tau in (phi * h, (1.0 - phi) * h):
+            Z = np.zeros((n + 1, n + 1))
+            Z[:n, :n], Z[:n, n] = F * tau, g * tau
+            mats.append(Z)
+        shapes.append((n, g))
+    exps = _expm_many(mats)
+    out = []
+    for j, (n, g) in enumerate(shapes):
+        E, early, late = exps[3 * j: 3 * j + 3]
+        Phi, gamma0, gamma1 = E[:n, :n], E[:n, n], E[:n, n + 1]
+        g1 = late[:n, :n] @ early[:n, n]          # weight of u[k-m-1]
+        g0 = late[:n, n]                          # weight of u[k-m]
+        den, (now, ahead, this, before, imp) = _transfer(Phi, [gamma0 - gamma1, gamma1, g0, g1, g])
+        # y_{k+1} = z y_k: the numerator of y_{k+1} (leading 0) moves one power up
+        foh = now.copy()
+        foh[:, :-1] += ahead[:, 1:]
+        # u_{k-m-1} = z^-1 u_{k-m}: its numerator moves one power down
+        zoh = np.zeros((n, n + 2))
+        zoh[:, :-1] = this
+        zoh[:, 1:] += before
+        out.append(_Discrete(den, foh, zoh, imp))
     return out
-
-
 # --------------------------------------------------------------------------- one dead time
 
 @dataclass(frozen=True)
@@ -291,8 +296,20 @@ class _Run:
 
 
 def _stable(poly: np.ndarray, length: float) -> bool:
-    """Every root of ``poly`` has a real part below ``-STABILITY_MARGIN / length``."""
-    return bool(np.all(np.isfinite(poly))) and bool(np.all(np.real(np.roots(poly)) < -STABILITY_MARGIN / length))
+    """Every root of ``poly`` has a real part below ``-STABILITY_MARGIN / length``.
+
+    Degrees 1 and 2 by Routh-Hurwitz on the shifted polynomial (``p = q - sigma``: its roots are in
+    the left half-plane exactly when its coefficients are positive), higher degrees by their roots.
+    """
+    if not np.all(np.isfinite(poly)):
+        return False
+    sigma = STABILITY_MARGIN / length
+    if poly.size == 2:
+        return bool(poly[1] > sigma)
+    if poly.size == 3:
+        a1, a2 = float(poly[1]), float(poly[2])
+        return bool(a1 - 2.0 * sigma > 0.0 and sigma * sigma - a1 * sigma + a2 > 0.0)
+    return bool(np.all(np.real(np.roots(poly)) < -sigma))
 
 
 def _solve(Z: np.ndarray, Phi: np.ndarray, y: np.ndarray) -> np.ndarray:
@@ -311,76 +328,152 @@ def _load_inputs(n: int, starts) -> np.ndarray:
     return steps
 
 
-def _free_responses(poly: np.ndarray, h: float, n_samples: int) -> np.ndarray:
+def _split_delay(dead_time: float, h: float) -> tuple[int, float]:
+    """``(m, phi)``: the dead time as ``(m + phi) h``, ``m`` whole samples, ``0 <= phi < 1``."""
+    steps = max(0.0, dead_time) / h
+    m = int(math.floor(steps))
+    return m, steps - m
+
+
+#: Filtered PV signals kept per workspace (the first iteration of every run at a dead time starts
+#: from a shared polynomial and level, so its PV filter is reused; each entry is (n+1) x N floats).
+_PV_CACHE_ENTRIES = 4
+
+
+class _Workspace:
+    """The signals of one SRIVC search and what is reused between its runs.
+
+    ``inputs`` holds the CV's deviation, then each load segment's unit step (rows).  Kept: the
+    sampled filters per (polynomial, delay fraction), the inputs shifted by whole samples, and the
+    PV filtered by a polynomial from a level (the first iteration of every run).  Everything kept
+    is a pure function of its key, so the results are those of recomputing it.
+    """
+
+    def __init__(self, u, pv, h, loads, free):
+        self.u, self.pv, self.h, self.free = u, pv, float(h), bool(free)
+        self.inputs = np.vstack([u[None, :], loads])
+        self.step = np.ones(u.size)
+        self.length = self.h * u.size
+        self._discrete: dict = {}
+        self._shifted: dict = {}
+        self._pv: dict = {}
+
+    def discrete(self, polys, phi: float) -> list:
+        """:class:`_Discrete` of each polynomial at the delay fraction ``phi`` (one batched exponential
+        for those not kept yet)."""
+        keys = [(np.asarray(p, dtype=float).tobytes(), phi) for p in polys]
+        missing = [i for i, k in enumerate(keys) if k not in self._discrete]
+        if missing:
+            for i, d in zip(missing, _discretise_many([polys[i] for i in missing], self.h, phi)):
+                self._discrete[keys[i]] = d
+        return [self._discrete[k] for k in keys]
+
+    def shifted(self, m: int) -> np.ndarray:
+        """The inputs delayed by ``m`` whole samples (zero before the record: they are deviations)."""
+        if m not in self._shifted:
+            n_samples = self.u.size
+            w = np.zeros_like(self.inputs)
+            if m < n_samples:
+                w[:, m:] = self.inputs[:, : n_samples - m]
+            self._shifted[m] = w
+        return self._shifted[m]
+
+    def pv_filtered(self, poly, level: float, d: _Discrete) -> np.ndarray:
+        r"""``p^i / poly(p)`` of ``PV - level`` interpolated linearly between samples, ``i = 0 .. n``
+        (rows; the n-th derivative is ``y - poly[1:] . x``); zero initial state."""
+        key = (poly.tobytes(), level)
+        if key in self._pv:
+            return self._pv[key]
+        y = self.pv - level
+        n = poly.size - 1
+        out = np.empty((n + 1, y.size))
+        for i in range(n):
+            out[i] = _lfilter(d.foh[i], d.den, y)
+        out[n] = y - poly[1:][::-1] @ out[:n]
+        if len(self._pv) >= _PV_CACHE_ENTRIES:
+            self._pv.pop(next(iter(self._pv)))
+        self._pv[key] = out
+        return out
+
+
+def _zoh(d: _Discrete, w: np.ndarray, count: int) -> np.ndarray:
+    """``p^i / poly(p)`` (``i < count``) of the whole-sample-shifted inputs ``w`` (rows) held between
+    samples and delayed by the fraction of :class:`_Discrete` ``d``: shape (rows, count, N)."""
+    out = np.empty((w.shape[0], count, w.shape[1]))
+    for i in range(count):
+        out[:, i] = _lfilter(d.zoh[i], d.den, w)
+    return out
+
+
+def _free_responses(d: _Discrete, n_samples: int) -> np.ndarray:
     r"""Impulse responses of :math:`p^q / \mathrm{poly}(p)`, ``q = 0 .. deg-1`` (rows), at the samples.
 
     The companion state started at :math:`x(0) = g` (an impulse) is :math:`x(t) = e^{Ft} g`, and
     its component ``q`` is the impulse response of :math:`p^q/\mathrm{poly}(p)`; sampled,
     :math:`x_k = \Phi^k g`, run here as :math:`x_{k+1} = \Phi x_k + g\,\delta_k` shifted by one.
     """
-    F, g = _companion(poly)
-    n = F.shape[0]
-    M = np.zeros((n + 1, n + 1))
-    M[:n, :n] = F * h
-    Phi = _expm(M)[:n, :n]
-    den, nums = _transfer(Phi, [g])
     delta = np.zeros(n_samples + 1)
     delta[0] = 1.0
-    return np.array([_lfilter(nums[0][q], den, delta)[1:] for q in range(n)])
+    return np.array([_lfilter(b, d.den, delta)[1:] for b in d.free])
 
 
-def _output_error_linear(u, pv, poly, h, dead_time, loads, free) -> tuple:
+def _output_error_linear(ws: _Workspace, poly, dead_time) -> tuple:
     """``(b0, load coefficients, level, initial-state coefficients, mse)``: for fixed poles and delay
     the simulated output is linear in b0, the load steps, the level and (``free``) the initial
     state's free response, so least squares gives their output-error optimum."""
-    basis = _filter_zoh_delayed(np.vstack([u[None, :], loads]), poly, h, dead_time, 1)[:, 0]
-    cols = [basis.T, np.ones((u.size, 1))]
-    if free:
-        cols.append(_free_responses(poly, h, u.size).T)
+    m, phi = _split_delay(dead_time, ws.h)
+    d, = ws.discrete([poly], phi)
+    basis = _zoh(d, ws.shifted(m), 1)[:, 0]
+    cols = [basis.T, np.ones((ws.u.size, 1))]
+    if ws.free:
+        cols.append(_free_responses(d, ws.u.size).T)
     A = np.column_stack(cols)
-    coef, *_ = np.linalg.lstsq(A, pv, rcond=None)
-    err = pv - A @ coef
+    coef, *_ = np.linalg.lstsq(A, ws.pv, rcond=None)
+    err = ws.pv - A @ coef
     k = basis.shape[0]
     return float(coef[0]), coef[1:k].copy(), float(coef[k]), coef[k + 1:].copy(), float(np.mean(err * err))
 
 
-def _instrument(weights, inputs, ic, poly, h, dead_time, order):
+def _instrument(weights, w, ic, dd: _Discrete, order):
     """The prefiltered noise-free model output, derivatives 0 .. order-1 (rows): ``p^i / A^2`` of the
-    model's input (exact ZOH) plus, with a free initial state, ``sum_q c_q p^(i+q) / A^2`` impulses."""
-    double = np.polymul(poly, poly)
-    xf = _filter_zoh_delayed((weights @ inputs)[None, :], double, h, dead_time, order)[0]
+    model's input (exact ZOH; ``w`` the inputs shifted by whole samples, ``dd`` the filters of
+    ``A^2``) plus, with a free initial state, ``sum_q c_q p^(i+q) / A^2`` impulses."""
+    xf = _zoh(dd, (weights @ w)[None, :], order)[0]
     if ic is not None and ic.size:
-        imp = _free_responses(double, h, inputs.shape[1])
+        imp = _free_responses(dd, w.shape[1])
         for i in range(order):
             xf[i] = xf[i] + sum(c * imp[i + q] for q, c in enumerate(ic))
     return xf
 
 
-def _iterate(u, pv, h, order, dead_time, poly0, max_iter, loads, free=False) -> _Run:
-    """SRIVC at one dead time from the prefilter polynomial ``poly0`` (see the module docstring);
-    ``loads`` holds the unit-step inputs of the load segments (no rows: no load); ``free``: the
-    record may start in a transient (the initial state's free response is estimated)."""
-    length = h * u.size
+def _iterate(ws: _Workspace, order, dead_time, poly0, max_iter) -> _Run:
+    """SRIVC at one dead time from the prefilter polynomial ``poly0`` (see the module docstring) on
+    the signals of ``ws`` (the CV and the load segments' unit steps as inputs; ``ws.free``: the
+    record may start in a transient, the initial state's free response is estimated)."""
+    m, phi = _split_delay(dead_time, ws.h)
+    w = ws.shifted(m)
     poly = np.asarray(poly0, dtype=float)
-    level = float(pv[0])
-    step = np.ones(u.size)
-    inputs = np.vstack([u[None, :], loads])         # the CV, then each load step
+    level = float(ws.pv[0])
     weights, ic = None, None                        # b0 and the load coefficients; the initial state's
     converged = False
     theta_old = None
     it = 0
-    n_in = inputs.shape[0]
+    n_in = w.shape[0]
     for it in range(1, max_iter + 1):
-        yf = _filter_foh(pv - level, poly, h)
-        uf = _filter_zoh_delayed(inputs, poly, h, dead_time, 1)[:, 0]
-        extra = list(_free_responses(poly, h, u.size)) if free else []
-        Phi = np.column_stack([-yf[order - 1 - j] for j in range(order)] + list(uf) + [step] + extra)
+        if weights is None:
+            d, = ws.discrete([poly], phi)
+        else:
+            d, dd = ws.discrete([poly, np.polymul(poly, poly)], phi)
+        yf = ws.pv_filtered(poly, level, d)
+        uf = _zoh(d, w, 1)[:, 0]
+        extra = list(_free_responses(d, ws.u.size)) if ws.free else []
+        Phi = np.column_stack([-yf[order - 1 - j] for j in range(order)] + list(uf) + [ws.step] + extra)
         if weights is None:
             Z = Phi                                  # first pass: least squares (PV as instrument)
         else:
             # the instrument: the model's own output prefiltered by 1/A (module docstring)
-            xf = _instrument(weights, inputs, ic, poly, h, dead_time, order)
-            Z = np.column_stack([-xf[order - 1 - j] for j in range(order)] + list(uf) + [step] + extra)
+            xf = _instrument(weights, w, ic, dd, order)
+            Z = np.column_stack([-xf[order - 1 - j] for j in range(order)] + list(uf) + [ws.step] + extra)
         theta = _solve(Z, Phi, yf[order])
         if not np.all(np.isfinite(theta)):
             break
@@ -388,7 +481,7 @@ def _iterate(u, pv, h, order, dead_time, poly0, max_iter, loads, free=False) -> 
         weights = theta[order:order + n_in].copy()
         level = level + float(theta[order + n_in])
         ic = theta[order + n_in + 1:].copy()
-        if not _stable(new_poly, length):
+        if not _stable(new_poly, ws.length):
             break
         poly = new_poly
         core = theta[:order + 1]
@@ -398,9 +491,9 @@ def _iterate(u, pv, h, order, dead_time, poly0, max_iter, loads, free=False) -> 
                 converged = True
                 break
         theta_old = core
-    if not _stable(poly, length) or weights is None:
+    if not _stable(poly, ws.length) or weights is None:
         return _Run(poly, float("nan"), float("nan"), float("inf"), it, False, dead_time, ())
-    b0, load, level, _, mse = _output_error_linear(u, pv, poly, h, dead_time, loads, free)
+    b0, load, level, _, mse = _output_error_linear(ws, poly, dead_time)
     return _Run(poly, b0, level, mse, it, converged, dead_time, tuple((load / b0).tolist()) if b0 else ())
 
 
@@ -557,8 +650,8 @@ def srivc_at_delay(log, dead_time: float, order: int = 2, *, load_segment: float
     _check_order(order)
     u, pv, h, u0 = _signals(log)
     starts = _segment_starts(log, load_segment)
-    run = _iterate(u, pv, h, order, float(dead_time), _start_poly(order, _start_lag(log)), max_iter,
-                   _load_inputs(log.n, starts), _free(ic))
+    ws = _Workspace(u, pv, h, _load_inputs(log.n, starts), _free(ic))
+    run = _iterate(ws, order, float(dead_time), _start_poly(order, _start_lag(log)), max_iter)
     return replace(_result(run, order, u0, 1, float(dead_time), log, load_segment, starts), ic=ic)
 
 
@@ -634,15 +727,15 @@ def _srivc(log, order, dead_time_max, load_segment, max_iter, free=False) -> Sri
     top = MAX_DELAY_FRACTION * n * h if dead_time_max is None else float(dead_time_max)
     top = max(0.0, min(top, (n - 1) * h))
     starts = _segment_starts(log, load_segment)
-    loads = _load_inputs(n, starts)
+    ws = _Workspace(u, pv, h, _load_inputs(n, starts), free)
     start = _start_poly(order, _start_lag(log))
     runs: dict[float, _Run] = {}
 
     def run_at(theta, poly0):
         if theta not in runs:
-            r = _iterate(u, pv, h, order, theta, poly0, max_iter, loads, free)
+            r = _iterate(ws, order, theta, poly0, max_iter)
             if not r.converged and not np.array_equal(poly0, start):
-                again = _iterate(u, pv, h, order, theta, start, max_iter, loads, free)
+                again = _iterate(ws, order, theta, start, max_iter)
                 r = again if again.mse < r.mse else r
             runs[theta] = r
         return runs[theta]
