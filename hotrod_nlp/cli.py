@@ -1,9 +1,10 @@
 """The ``hotrod`` command line.
 
 Each subcommand lives in :mod:`hotrod_nlp.commands` as a module with
-``add_arguments(parser)`` and ``run(args) -> int``; this module only builds the
-parser, imports the chosen subcommand lazily (so ``hotrod fit`` never pays for
-cvxpy or matplotlib), and turns user errors into one line on stderr with exit
+``add_arguments(parser)`` and ``run(args) -> int``, named in the registry :data:`COMMANDS`
+(verb -> module path and help); this module only builds the parser, imports the chosen
+subcommand's module alone (so ``hotrod fit`` never pays for cvxpy, matplotlib or another
+verb's dependencies), and turns user errors into one line on stderr with exit
 status 2, and an I/O failure during the run (a full disk, stdout on ``/dev/full``) or a
 ``MemoryError`` that reached it into one line with exit status 1.  numpy's RuntimeWarnings (overflow, invalid
 value on extreme data) are counted and reported as one line.
@@ -15,12 +16,13 @@ import argparse
 import importlib
 import os
 import sys
+from dataclasses import dataclass
 
 from hotrod_nlp import __version__
 from hotrod_nlp.errors import HotrodError
 from hotrod_nlp.io import numeric_warnings_counted
 
-__all__ = ["main", "COMMANDS", "build_parser"]
+__all__ = ["main", "COMMANDS", "Command", "build_parser"]
 
 #: Exit status of a user error (bad log, bad option, an output path that cannot be written), of an
 #: I/O or memory failure during the run (a full disk, a stdout that fails, MemoryError), and of Ctrl-C (128 + SIGINT).
@@ -28,17 +30,34 @@ EXIT_USER_ERROR = 2
 EXIT_IO_ERROR = 1
 EXIT_INTERRUPTED = 130
 
-#: subcommand name -> one-line help.  The module is hotrod_nlp.commands.<name>.
+@dataclass(frozen=True)
+class Command:
+    """One ``hotrod`` verb: the module that implements it and its one-line help.
+
+    The module (``add_arguments(parser)``, ``run(args) -> int``) is imported only when the verb
+    runs, so ``hotrod fit`` never imports the report, the tuning or the diagnosis (matplotlib,
+    cvxpy, scipy.optimize: seconds; ``tests/test_architecture.py`` checks it).
+    """
+
+    module: str
+    help: str
+
+
+#: The registry of verbs: name -> :class:`Command` (its module path and help), in the order of ``hotrod --help``.
 COMMANDS = {
-    "demo": "run the whole pipeline on the embedded virtual hot rod",
-    "seed": "reproduce the seed worksheet (ARX at T, d; pole-placement PID; RS500 gain)",
-    "arx": "fit the worksheet's ARX model at given T/d, or search T and d (--auto)",
-    "fit": "fit a continuous-time model with fractional dead time by multiple shooting",
-    "diagnose": "name what the fitted model gets wrong and measure the extended model",
-    "tune": "tune a PID by optimising lambda on the identified model",
-    "experiment": "design the CV schedule that tells the diagnosis' candidate causes apart",
-    "report": "write an HTML or markdown report with figures",
-    "batch": "identify, diagnose and tune many loops from a manifest",
+    "demo": Command("hotrod_nlp.commands.demo", "run the whole pipeline on the embedded virtual hot rod"),
+    "seed": Command("hotrod_nlp.commands.seed",
+                    "reproduce the seed worksheet (ARX at T, d; pole-placement PID; RS500 gain)"),
+    "arx": Command("hotrod_nlp.commands.arx", "fit the worksheet's ARX model at given T/d, or search T and d (--auto)"),
+    "fit": Command("hotrod_nlp.commands.fit",
+                   "fit a continuous-time model with fractional dead time by multiple shooting"),
+    "diagnose": Command("hotrod_nlp.commands.diagnose",
+                        "name what the fitted model gets wrong and measure the extended model"),
+    "tune": Command("hotrod_nlp.commands.tune", "tune a PID by optimising lambda on the identified model"),
+    "experiment": Command("hotrod_nlp.commands.experiment",
+                          "design the CV schedule that tells the diagnosis' candidate causes apart"),
+    "report": Command("hotrod_nlp.commands.report", "write an HTML or markdown report with figures"),
+    "batch": Command("hotrod_nlp.commands.batch", "identify, diagnose and tune many loops from a manifest"),
 }
 
 
@@ -50,9 +69,9 @@ class _Parser(argparse.ArgumentParser):
 
 
 def _command_module(name):
-    """The subcommand's module, imported now: the documented exception to module-level imports,
-    so that a command pays only for its own dependencies."""
-    return importlib.import_module(f"hotrod_nlp.commands.{name}")
+    """The subcommand's module (:data:`COMMANDS`), imported now: the documented exception to
+    module-level imports, so that a command pays only for its own dependencies."""
+    return importlib.import_module(COMMANDS[name].module)
 
 
 def build_parser(only=None):
@@ -60,8 +79,8 @@ def build_parser(only=None):
     parser = _Parser(prog="hotrod", description="Identify, diagnose and tune PID loops from PLC trend logs.")
     parser.add_argument("--version", action="version", version=f"hotrod_nlp {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
-    for name, help_text in COMMANDS.items():
-        p = sub.add_parser(name, help=help_text, description=help_text)
+    for name, command in COMMANDS.items():
+        p = sub.add_parser(name, help=command.help, description=command.help)
         if only is None or name == only:
             # Only the chosen command's module is imported (lazy imports keep start-up fast).
             module = _command_module(name)

@@ -20,7 +20,7 @@ from problems import Problem, _build
 from problems.plant import REVERSAL_LEVELS, VirtualHotRod, simulate_plant, staircase
 
 __all__ = ["random_sopdt_plant", "random_staircase_levels", "sopdt_problem", "sopdt_suite",
-           "sopdt_problem_of_length", "reference_fit"]
+           "sopdt_problem_of_length", "write_hotrod_text", "reference_fit"]
 
 
 def random_sopdt_plant(rng: np.random.Generator, *, noise_sd=0.2, resolution=1.0, sample_period=1.0):
@@ -124,6 +124,22 @@ def sopdt_problem_of_length(n: int, *, seed: int = 0, sample_period: float = 1.0
     rng = np.random.default_rng([4, int(seed), int(n)])
     return _build(f"sopdt-n{n}", plant, cv, rng=rng, excitation="staircase",
                   description=f"Hot Rod SOPDT, {n} samples (scaling benchmark)")
+
+
+def write_hotrod_text(path, problem: Problem) -> str:
+    """Write ``problem.log`` as a file laid out like the real Hot Rod log; returns the path.
+
+    Tab-separated, a quoted header ``"time" "CO" "PV"`` and two decimals per cell, as
+    ``../shared/hotrod/Hotrod.txt`` (so ``hotrod fit`` reads it the same way).  For the
+    scaling benchmark and the tests of the reader on long logs: write it into a temporary
+    folder, never into the repository.  Two decimals keep the generated record exact: its
+    time is whole seconds (or the period's multiples to 0.01 s), its CV levels have one
+    decimal and its PV is rounded to whole degrees (``sopdt_problem_of_length``).
+    """
+    log = problem.log
+    table = np.column_stack([log.time, log.cv, log.pv])
+    np.savetxt(path, table, fmt="%.2f", delimiter="\t", header='"time"\t"CO"\t"PV"', comments="")
+    return str(path)
 
 
 def reference_fit(log, start=None) -> dict:

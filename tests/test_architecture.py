@@ -9,6 +9,10 @@ over-long function fails here with the file and line.
 from __future__ import annotations
 
 import ast
+import json
+import os
+import subprocess
+import sys
 from pathlib import Path
 
 import pytest
@@ -17,8 +21,25 @@ PACKAGE = Path(__file__).resolve().parents[1] / "hotrod_nlp"
 
 #: Layers from the bottom; a module may import its own layer and the layers below it.
 LAYERS = ("errors", "io", "ident", "diagnosis", "tuning", "experiment", "workflows", "report", "cli")
-#: Third-party packages a function may import lazily (docs/architecture.md, "Import rules").
-LAZY_ALLOWED = ("matplotlib", "dask", "cvxpy", "scipy.signal", "openpyxl")
+#: Packages a function may import lazily (docs/architecture.md, "Import rules"); each one is there because
+#: a command that does not need it would otherwise pay for it at start-up (issue 13: `hotrod fit` <= 0.3 s):
+#: - matplotlib: seconds to import; only the report draws;
+#: - dask: the optional extra of the batch;
+#: - cvxpy: about a second; only the constrained ARX fallback solves with it;
+#: - scipy.signal: 0.4-0.7 s (it pulls in scipy.stats and scipy.optimize); only the fit's start filters with it;
+#: - openpyxl: the optional extra; only an .xlsx log needs it;
+#: - importlib.metadata: 19 ms of the fit path (it pulls in email and zipfile) for the version of an optional
+#:   solver in one message (issue 13, measured with ``python -X importtime``).
+LAZY_ALLOWED = ("matplotlib", "dask", "cvxpy", "scipy.signal", "openpyxl", "importlib.metadata")
+#: What ``hotrod fit`` may import before it runs (its parser built): the io and ident layers, the data checks
+#: and their noise estimator, the record-filling rule of the workflows, and no other verb's module.  The
+#: report, tuning, experiment and diagnosis layers and the heavy third-party packages must stay out: each
+#: verb pays for its own dependencies only (docs/architecture.md, "Import rules"; issue 13).
+FIT_PATH_PACKAGES = ("hotrod_nlp.io", "hotrod_nlp.ident", "hotrod_nlp.errors", "hotrod_nlp.cli",
+                     "hotrod_nlp.commands.common", "hotrod_nlp.commands.fit", "hotrod_nlp.diagnosis.checks",
+                     "hotrod_nlp.diagnosis.noise", "hotrod_nlp.workflows.filling")
+#: Third-party packages ``hotrod fit`` never imports at start-up (seconds together; see LAZY_ALLOWED).
+FIT_PATH_FORBIDDEN = ("scipy", "matplotlib", "cvxpy", "dask", "openpyxl", "pandas")
 #: Longest function without a comment saying why it must be longer (issue 16).
 MAX_FUNCTION_LINES = 100
 
@@ -100,3 +121,24 @@ def test_functions_are_short_or_say_why():
                 assert any("long because" in line for line in body if line.strip().startswith("#")), (
                     f"{path}:{function.lineno}: {function.name}() is {length} lines; split it or say why "
                     "in a comment ('# long because ...')")
+
+
+def test_hotrod_fit_imports_only_its_own_path():
+    # Truth: the import rule of docs/architecture.md (a verb imports its own module and the layers it calls,
+    # never another verb's or the heavy packages), checked on the modules a fresh interpreter holds once
+    # the ``fit`` parser is built -- the state in which ``hotrod fit`` starts reading the log.
+    probe = ("import json, sys\n"
+             "from hotrod_nlp.cli import build_parser\n"
+             "build_parser(only='fit')\n"
+             "print(json.dumps(sorted(sys.modules)))\n")
+    env = dict(os.environ, PYTHONPATH=str(PACKAGE.parent))
+    done = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, env=env, timeout=120)
+    assert done.returncode == 0, done.stderr
+    modules = json.loads(done.stdout)
+    ours = [m for m in modules if m.startswith("hotrod_nlp.")]
+    container = {"hotrod_nlp.commands", "hotrod_nlp.diagnosis", "hotrod_nlp.workflows"}  # bare __init__ only
+    stray = [m for m in ours if m not in container and not any(m == p or m.startswith(p + ".")
+                                                               for p in FIT_PATH_PACKAGES)]
+    assert stray == [], f"hotrod fit imports {stray} at start-up"
+    heavy = [m for m in modules if m.split(".")[0] in FIT_PATH_FORBIDDEN]
+    assert heavy == [], f"hotrod fit imports {sorted({m.split('.')[0] for m in heavy})} at start-up"

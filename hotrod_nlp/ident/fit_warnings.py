@@ -139,14 +139,12 @@ def early_residual_test(residuals, weights, sigma: float, window_time: float, h:
     With a steady start that the record contradicts (it starts in a transient), the simulated PV
     leaves from the wrong state and the misfit decays with the process's lags: the residuals of
     the first ``window`` samples (the response time, :data:`EARLY_MIN_SAMPLES` to
-    :data:`EARLY_MAX_FRACTION` of the record) share one sign.  Their mean :math:`ar r` has the
+    :data:`EARLY_MAX_FRACTION` of the record) share one sign.  Their mean :math:`\bar r` has the
     standard error :math:`\hat\sigma \sqrt{\tau_\mathrm{int} / W}` with the integrated correlation
-    time :math:`\tau_\mathrm{int} = 1 + 2 \sum_{l \le L} (1 - l/(L+1)) 
-ho_l` of the whole
-    record's residuals (Bartlett weights, L where :math:`
-ho` first falls below
+    time :math:`\tau_\mathrm{int} = 1 + 2 \sum_{l \le L} (1 - l/(L+1)) \rho_l` of the whole
+    record's residuals (Bartlett weights, L where :math:`\rho` first falls below
     :data:`EARLY_ACF_CUTOFF`), so slow misfit elsewhere in the record raises the bar too.
-    ``z`` :math:`= |ar r| / \mathrm{se}`.
+    ``z`` :math:`= |\bar r| / \mathrm{se}`.
     """
     r = np.asarray(residuals, float)[np.asarray(weights, float) > 0]
     n = r.size
