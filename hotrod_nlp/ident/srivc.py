@@ -124,6 +124,8 @@ _GOLDEN = (3.0 - math.sqrt(5.0)) / 2.0
 # _expm: scale until the norm is below this, then a Taylor series of _TAYLOR_TERMS terms.
 _EXPM_NORM = 0.5
 _TAYLOR_TERMS = 14
+# the series' coefficients 1/k!, k = 0 .. 15 (zero beyond _TAYLOR_TERMS), as four blocks of four
+_TAYLOR_BLOCKS = np.array([1.0 / math.factorial(k) if k <= _TAYLOR_TERMS else 0.0 for k in range(16)]).reshape(4, 4)
 # the regression's columns are scaled to unit maximum; a column below this is zero
 _COLUMN_FLOOR = 1e-300
 
@@ -152,7 +154,7 @@ def _expm_many(mats) -> list:
     Each matrix is padded with zero rows and columns to the largest size (the exponential of
     ``diag(M, 0)`` is ``diag(e^M, I)``, so the leading block is exactly ``e^M``), then the stack
     is scaled by ``2^s`` until every norm is below :data:`_EXPM_NORM` and its 14-term Taylor
-    series squared ``s`` times.  With ``||M / 2^s|| < 0.5`` the series is exact to round-off
+    series (evaluated by Paterson & Stockmeyer's 1973 scheme) squared ``s`` times.  With ``||M / 2^s|| < 0.5`` the series is exact to round-off
     (the remainder is below ``0.5^15 / 15! = 2e-17``); the matrices here are at most 6 x 6.
     """
     sizes = [M.shape[0] for M in mats]
@@ -163,11 +165,15 @@ def _expm_many(mats) -> list:
     norm = float(np.max(np.sum(np.abs(A), axis=2))) if size else 0.0
     s = max(0, int(math.ceil(math.log2(norm / _EXPM_NORM)))) if norm > _EXPM_NORM else 0
     A = A / (2.0 ** s)
-    term = np.broadcast_to(np.eye(size), A.shape).copy()
-    out = term.copy()
-    for k in range(1, _TAYLOR_TERMS + 1):
-        term = term @ A / k
-        out += term
+    # Paterson-Stockmeyer: sum_k A^k/k! = B_0 + A^4 (B_1 + A^4 (B_2 + A^4 B_3)), B_j the blocks of
+    # four terms in I, A, A^2, A^3 (6 products instead of 14)
+    A2 = A @ A
+    powers = np.stack([np.broadcast_to(np.eye(size), A.shape), A, A2, A2 @ A])
+    blocks = np.tensordot(_TAYLOR_BLOCKS, powers, axes=(1, 0))
+    A4 = A2 @ A2
+    out = blocks[3]
+    for j in (2, 1, 0):
+        out = out @ A4 + blocks[j]
     for _ in range(s):
         out = out @ out
     return [out[j, :sizes[j], :sizes[j]] for j in range(len(mats))]
@@ -318,10 +324,11 @@ def _stable(poly: np.ndarray, length: float) -> bool:
 
 
 def _solve(Z: np.ndarray, Phi: np.ndarray, y: np.ndarray) -> np.ndarray:
-    """``(Z^T Phi) v = Z^T y`` by least squares, columns scaled to unit maximum."""
-    scale = np.max(np.abs(Phi), axis=0)
+    """``(Z^T Phi) v = Z^T y`` by least squares, columns scaled to unit maximum; ``Z`` and ``Phi``
+    are stored transposed, one regressor per row (contiguous, which makes the products cheap)."""
+    scale = np.abs(Phi).max(axis=1)
     scale = np.where(scale > _COLUMN_FLOOR, scale, 1.0)
-    v = np.linalg.lstsq(Z.T @ (Phi / scale), Z.T @ y, rcond=None)[0]
+    v = np.linalg.lstsq(Z @ (Phi / scale[:, None]).T, Z @ y, rcond=None)[0]
     return v / scale
 
 
@@ -471,14 +478,15 @@ def _iterate(ws: _Workspace, order, dead_time, poly0, max_iter) -> _Run:
             d, dd = ws.discrete([poly, np.polymul(poly, poly)], phi)
         yf = ws.pv_filtered(poly, level, d)
         uf = _zoh(d, w, 1)[:, 0]
-        extra = list(_free_responses(d, ws.u.size)) if ws.free else []
-        Phi = np.column_stack([-yf[order - 1 - j] for j in range(order)] + list(uf) + [ws.step] + extra)
+        tail = [uf, ws.step[None, :]] + ([_free_responses(d, ws.u.size)] if ws.free else [])
+        # the regressors, one per row: -y_f^(n-1) .. -y_f, the inputs' u_f, the level's step, the free response
+        Phi = np.concatenate([-yf[order - 1::-1]] + tail)
         if weights is None:
             Z = Phi                                  # first pass: least squares (PV as instrument)
         else:
             # the instrument: the model's own output prefiltered by 1/A (module docstring)
             xf = _instrument(weights, w, ic, dd, order)
-            Z = np.column_stack([-xf[order - 1 - j] for j in range(order)] + list(uf) + [ws.step] + extra)
+            Z = np.concatenate([-xf[order - 1::-1]] + tail)
         theta = _solve(Z, Phi, yf[order])
         if not np.all(np.isfinite(theta)):
             break
