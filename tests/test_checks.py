@@ -69,6 +69,27 @@ def test_step_too_small():
     assert ids(check_log(log)) == ["step_too_small"]
 
 
+def test_step_too_small_not_raised_on_a_long_record_of_short_holds():
+    # Truth: the analytic response of a CV square wave (30 <-> 60 % about the starting 45 %, held 300 s) over
+    # 60 000 samples swings the PV by ~90 °F, 90 whole-degree steps, far above STEP_NOISE_RATIO = 10.  The
+    # old n/50 = 1200-sample smoothing window was two whole periods of the wave and averaged the response
+    # away (a false warning on long logs, issue 13); the window is now at most STEP_SMOOTH_MAX_SAMPLES = 200,
+    # shorter than the 300-sample holds.
+    n, hold = 60_000, 300
+    t = np.arange(float(n))
+    level = np.where((t // hold) % 2 == 1, 30.0, 60.0)
+    cv = np.where(t < hold, 45.0, level)
+    pv = np.full(n, 114.0)
+    settled = 3000  # samples after a switch beyond which its response is final to e^(-2980/169.5) ~ 2e-8
+    for at in range(hold, n, hold):
+        move = cv[at] - cv[at - 1]
+        pv[at:at + settled] += step_response(t[at:at + settled], float(at), 0.0, move, pv0=0.0)
+        pv[at + settled:] += GAIN * move
+    assert float(np.ptp(pv[n // 2:])) > 5 * 10.0  # the truth: a response far above 10 whole degrees (5x margin)
+    log = log_from_arrays(t, cv, np.round(pv))
+    assert "step_too_small" not in ids(check_log(log))
+
+
 def test_record_too_short_estimated():
     # 200 s after the step is ~1 time constant of the slow pole: far from settled
     t = np.arange(300.0)

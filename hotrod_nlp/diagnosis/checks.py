@@ -68,6 +68,7 @@ __all__ = [
     "controller_law",
     "CHECK_IDS",
     "STEP_NOISE_RATIO",
+    "STEP_SMOOTH_MAX_SAMPLES",
     "SETTLE_TAUS",
     "SETTLE_DRIFT",
     "LIMIT_FRACTION",
@@ -83,6 +84,11 @@ __all__ = [
 
 #: step_too_small: the PV's response (range of the smoothed PV) must exceed this many times max(noise, resolution).
 STEP_NOISE_RATIO = 10.0
+#: step_too_small: the PV is smoothed over n/50 samples, but at most this many.  The moving mean takes the
+#: white noise down by sqrt(width) (200 samples: 14x); a window longer than the CV's holds averages the
+#: response itself away: on a day of 1 s data n/50 is 29 minutes, and on 10^6 samples of the Hot Rod plant
+#: with 700 s holds the smoothed range fell to 4.9 noise levels instead of 258 (issue 13).
+STEP_SMOOTH_MAX_SAMPLES = 200
 #: record_too_short: the record after the last CV change must last this many dominant time constants.
 SETTLE_TAUS = 3.0
 #: record_too_short (no tau given): PV still moving more than this fraction of its total change over the
@@ -313,7 +319,7 @@ def _no_excitation(f: LogFacts) -> list:
 def _step_too_small(f: LogFacts) -> list:
     if not (f.excited and float(np.ptp(f.pv)) > 0):
         return []
-    response = float(np.ptp(_smooth(f.pv, max(3, f.n // 50))))
+    response = float(np.ptp(_smooth(f.pv, max(3, min(f.n // 50, STEP_SMOOTH_MAX_SAMPLES)))))
     level = f.level
     if level > 0 and response < STEP_NOISE_RATIO * level:
         return [Check("step_too_small", "warning",
