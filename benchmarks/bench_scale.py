@@ -72,6 +72,19 @@ TARGET_MEMORY_GB = 2.0
 CHILD_ENVIRONMENT = dict(os.environ, OPENBLAS_NUM_THREADS="1", OMP_NUM_THREADS="1", MKL_NUM_THREADS="1",
                          MPLBACKEND="Agg", PYTHONPATH=os.pathsep.join(
                              p for p in (str(REPO), os.environ.get("PYTHONPATH", "")) if p))
+
+
+def cached_bytecode_environment(folder) -> dict:
+    """:data:`CHILD_ENVIRONMENT` with Python's bytecode cache on, kept in ``folder`` (not in the repository).
+
+    An installed package has its ``.pyc`` files (pip compiles them); a tree run with
+    ``PYTHONDONTWRITEBYTECODE=1`` compiles every module of hotrod_nlp from source at each start
+    (about 0.1-0.2 s of a ``hotrod fit``).  The timed rows use the cache, as a user's install
+    does; one extra Hot Rod row is measured without it.
+    """
+    env = {k: v for k, v in CHILD_ENVIRONMENT.items() if k != "PYTHONDONTWRITEBYTECODE"}
+    env["PYTHONPYCACHEPREFIX"] = str(folder)
+    return env
 PARAMETERS = ("gain", "tau1", "tau2", "dead_time", "ambient")
 
 # read_log + check_log alone, timed inside the child (argv: LOG).
@@ -87,22 +100,32 @@ t2 = time.perf_counter()
 print(json.dumps({"n": log.n, "read_s": t1 - t0, "check_s": t2 - t1, "checks": [c.id for c in checks]}))
 """
 
-# The least_squares + exact ZOH baseline, started as bench_fit starts it (argv: LOG); called twice: the
-# first call in a fresh process pays scipy's lazy set-up, the second is the warm time bench_fit reports.
+#: The baseline's start is the automated ARX of the first this many samples (all of a shorter record): the
+#: ARX search's cost grows faster than the record (86 400 samples: 23 s and 1.8 GB on this machine), and
+#: only the least_squares optimiser is the baseline's cost; its start only has to be as good as bench_fit's.
+ARX_START_SAMPLES = 10_000
+
+# The least_squares + exact ZOH baseline, started as bench_fit starts it (argv: LOG, ARX samples); called
+# twice: the first call in a fresh process pays its first-use costs, the second is the warm time bench_fit reports.
 _BASELINE_CHILD = r"""
 import json, sys, time
 from benchmarks import baselines
 from hotrod_nlp.ident.arx_search import search_arx
-from hotrod_nlp.io import read_log
+from hotrod_nlp.io import log_from_arrays, read_log
 log = read_log(sys.argv[1])
+m = min(log.n, int(sys.argv[2]))
+head = log if m == log.n else log_from_arrays(log.time[:m], log.cv[:m], log.pv[:m], source=log.source)
+t = time.perf_counter()
+import scipy.optimize  # fit_least_squares_exact imports it inside: timed apart
+import_s = time.perf_counter() - t
 t0 = time.perf_counter()
-start = search_arx(log).best.continuous_start()
+start = search_arx(head).best.continuous_start()
 t1 = time.perf_counter()
 fit = baselines.fit_least_squares_exact(log.time, log.cv, log.pv, start)
 t2 = time.perf_counter()
 fit = baselines.fit_least_squares_exact(log.time, log.cv, log.pv, start)
 t3 = time.perf_counter()
-print(json.dumps({"arx_s": t1 - t0, "ls_first_s": t2 - t1, "ls_s": t3 - t2,
+print(json.dumps({"import_s": import_s, "arx_samples": m, "arx_s": t1 - t0, "ls_first_s": t2 - t1, "ls_s": t3 - t2,
                   "params": {k: float(v) for k, v in fit.params.items()},
                   "mse": float(fit.mse), "success": bool(fit.success), "nfev": int(fit.nfev)}))
 """
@@ -165,7 +188,7 @@ def _rss_mb(pid) -> float:
     return 0.0
 
 
-def run_child(argv, *, timeout=TIMEOUT, max_rss_gb=MAX_RSS_GB, cwd=REPO) -> ChildRun:
+def run_child(argv, *, timeout=TIMEOUT, max_rss_gb=MAX_RSS_GB, cwd=REPO, env=None) -> ChildRun:
     """Run ``argv`` to its end, or stop it at ``timeout`` seconds or ``max_rss_gb`` of resident memory.
 
     The child's own resource use comes from ``os.wait4`` (not RUSAGE_CHILDREN, which keeps the
@@ -173,7 +196,8 @@ def run_child(argv, *, timeout=TIMEOUT, max_rss_gb=MAX_RSS_GB, cwd=REPO) -> Chil
     """
     with tempfile.TemporaryFile() as out, tempfile.TemporaryFile() as err:
         began = _clock.perf_counter()
-        child = subprocess.Popen(argv, stdout=out, stderr=err, env=CHILD_ENVIRONMENT, cwd=cwd)
+        child = subprocess.Popen(argv, stdout=out, stderr=err, env=CHILD_ENVIRONMENT if env is None else env,
+                                 cwd=cwd)
         stopped, polled = None, 0.0
         while True:
             pid, status, usage = os.wait4(child.pid, os.WNOHANG)
@@ -232,23 +256,24 @@ def _records(sizes, folder):
     return records
 
 
-def measure(record, *, timeout, max_rss_gb, baseline=True, progress=print) -> dict:
-    """Every measurement of one record (a row of the tables)."""
+def measure(record, *, timeout, max_rss_gb, env=None, baseline=True, progress=print) -> dict:
+    """Every measurement of one record (a row of the tables); ``env``: the children's environment."""
     label, path, n, truth = record
     python = sys.executable
     row = {"label": label, "n": n, "truth": truth, "path": str(path)}
     progress(f"{label}: hotrod fit")
     fit = run_child([python, "-m", "hotrod_nlp.cli", "fit", str(path), "--json"], timeout=timeout,
-                    max_rss_gb=max_rss_gb)
+                    max_rss_gb=max_rss_gb, env=env)
     row["fit"] = fit
     out = fit.json() if fit.stopped is None else None
     row["fit_json"] = out
     row["fit_errors"] = _errors(out.get("params"), truth) if out and truth else None
     progress(f"{label}: {fit.summary()}; load + checks")
-    row["load"] = run_child([python, "-c", _LOAD_CHILD, str(path)], timeout=timeout, max_rss_gb=max_rss_gb)
+    row["load"] = run_child([python, "-c", _LOAD_CHILD, str(path)], timeout=timeout, max_rss_gb=max_rss_gb, env=env)
     if baseline:
         progress(f"{label}: least_squares baseline")
-        ls = run_child([python, "-c", _BASELINE_CHILD, str(path)], timeout=timeout, max_rss_gb=max_rss_gb)
+        ls = run_child([python, "-c", _BASELINE_CHILD, str(path), str(ARX_START_SAMPLES)], timeout=timeout,
+                       max_rss_gb=max_rss_gb, env=env)
         row["baseline"] = ls
         out_ls = ls.json() if ls.ok else None
         row["baseline_json"] = out_ls
@@ -302,9 +327,9 @@ def _whole_table(rows, base, limit_s, limit_gb):
 
 def _baseline_table(rows, limit_s, limit_gb):
     lines = ["| record | N | hotrod fit wall s | least_squares s (warm) | least_squares s (first call) | "
-             "ARX start s | baseline child wall s | hotrod fit / least_squares (warm) | baseline MSE | fit MSE | "
-             "baseline outcome |",
-             "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---|"]
+             "import scipy.optimize s | ARX start s | baseline child wall s | hotrod fit / least_squares (warm) | "
+             "baseline MSE | fit MSE | baseline outcome |",
+             "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---|"]
     for r in rows:
         ls = r.get("baseline")
         if ls is None:
@@ -314,7 +339,7 @@ def _baseline_table(rows, limit_s, limit_gb):
         out = r["fit_json"] or {}
         lines.append(f"| {r['label']} | {r['n']:,} | {_f(fit.wall if fit.ok else None, '.2f')} | "
                      f"{_f(lj and lj['ls_s'], '.3f')} | {_f(lj and lj['ls_first_s'], '.3f')} | "
-                     f"{_f(lj and lj['arx_s'], '.2f')} | {ls.wall:.2f} | "
+                     f"{_f(lj and lj['import_s'], '.2f')} | {_f(lj and lj['arx_s'], '.2f')} | {ls.wall:.2f} | "
                      f"{_f(ratio, '.1f')} | {_f(lj and lj['mse'], '.4f')} | {_f(out.get('mse'), '.4f')} | "
                      f"{_outcome(ls, limit_s, limit_gb)} |")
     return lines
@@ -407,14 +432,19 @@ def report(rows, *, command, load_start, limit_s, limit_gb, elapsed) -> str:
     lines += ["## Whole process: `python -m hotrod_nlp.cli fit LOG --json`", "",
               "Wall and CPU (user + system) of the child, interpreter start and imports included; peak RSS is the "
               "child's `ru_maxrss`.  `read_log` / `check_log`: the same file read and checked alone in another "
-              "child (their share of the whole).", ""]
+              "child (their share of the whole).  Python's bytecode cache is on (in a temporary folder, filled by "
+              "one untimed Hot Rod run first), as in an installed package; the last row is the Hot Rod again "
+              "without it (`PYTHONDONTWRITEBYTECODE=1`, as the development environment runs: every module of "
+              "hotrod_nlp compiled from source at start-up).", ""]
     lines += _whole_table(rows, base, limit_s, limit_gb) + [""]
     lines += ["## Beside the `least_squares` + exact ZOH baseline", "",
               "`benchmarks.baselines.fit_least_squares_exact(time, cv, pv, start)` on the same data in its own "
-              "child, started from `search_arx(log).best.continuous_start()` as `benchmarks/bench_fit.py` starts it; "
+              "child, started from `search_arx(log).best.continuous_start()` as `benchmarks/bench_fit.py` starts it (on "
+              f"the first {ARX_START_SAMPLES:,} samples of a longer record: the ARX search grows faster than the "
+              "record, and only the optimiser is the baseline's cost); "
               "'least_squares s' times the optimiser alone, warm (its second call in the child, as bench_fit's "
-              "medians) and first call (scipy's set-up included), 'ARX start s' the start, 'baseline child wall s' "
-              "the whole child (interpreter, reading, ARX, two fits).  The ratio compares the whole `hotrod fit` "
+              "medians) and first call (its first-use costs included; importing scipy.optimize is timed apart), "
+              "'ARX start s' the start, 'baseline child wall s' the whole child (interpreter, reading, ARX, two fits).  The ratio compares the whole `hotrod fit` "
               "process with the warm optimiser alone: the issue's 'least_squares + exact ZOH' reference.", ""]
     lines += _baseline_table(rows, limit_s, limit_gb) + [""]
     lines += ["## Accuracy against the generated truth", "",
@@ -448,9 +478,21 @@ def main(argv=None) -> int:
     rows = []
     with tempfile.TemporaryDirectory(prefix="hotrod_scale_") as folder:
         progress("writing the generated logs")
-        for record in _records(sizes, folder):
-            rows.append(measure(record, timeout=args.timeout, max_rss_gb=args.max_rss_gb,
+        records = _records(sizes, folder)
+        env = cached_bytecode_environment(Path(folder) / "pycache")
+        if HOTROD.is_file():
+            progress("warm-up (fills the bytecode cache; not timed)")
+            run_child([sys.executable, "-m", "hotrod_nlp.cli", "fit", str(HOTROD), "--json"], timeout=args.timeout,
+                      max_rss_gb=args.max_rss_gb, env=env)
+        for record in records:
+            rows.append(measure(record, timeout=args.timeout, max_rss_gb=args.max_rss_gb, env=env,
                                 baseline=not args.no_baseline, progress=progress))
+        if HOTROD.is_file():
+            label, path, n, truth = records[0]
+            uncached = dict(CHILD_ENVIRONMENT, PYTHONDONTWRITEBYTECODE="1")
+            uncached.pop("PYTHONPYCACHEPREFIX", None)
+            rows.append(measure((f"{label}, no bytecode cache", path, n, truth), timeout=args.timeout,
+                                max_rss_gb=args.max_rss_gb, env=uncached, baseline=False, progress=progress))
     text = report(rows, command=command, load_start=load_start, limit_s=args.timeout, limit_gb=args.max_rss_gb,
                   elapsed=_clock.perf_counter() - began)
     args.output.parent.mkdir(parents=True, exist_ok=True)
