@@ -54,6 +54,7 @@ from hotrod_nlp.diagnosis.mirror import gain_sign, mirror_fit, mirror_log, mirro
 from hotrod_nlp.diagnosis.noise import noise_floor
 from hotrod_nlp.diagnosis.ranking import rank_candidates
 from hotrod_nlp.diagnosis.residuals import STRUCTURE_FACTOR, fit_findings
+from hotrod_nlp.diagnosis.reuse import FitMemo
 from hotrod_nlp.diagnosis.validation import validate_baseline, validate_cause
 from hotrod_nlp.diagnosis.valve_load import valve_with_load
 from hotrod_nlp.errors import OptionError
@@ -76,6 +77,7 @@ __all__ = [
     "INDISTINGUISHABLE_RATIO",
     "MAX_FITS",
     "SINGLE_STEP_EXPERIMENT",
+    "NOT_NEEDED",
 ]
 
 #: A candidate must explain at least this fraction of the baseline's MSE above the noise floor.
@@ -98,6 +100,10 @@ INDISTINGUISHABLE_RATIO = 1.25
 MAX_FITS = 3
 #: A CV difference larger than this is a move.
 MOVE_TOLERANCE = 1e-9
+#: The reason of a candidate that passed the in-sample gate but was not validated: a candidate with a
+#: lower AIC passed validation, so it is the named cause whatever this one's validation would say
+#: (``diagnose(validate_all=True)`` validates it anyway).
+NOT_NEEDED = "not validated: {named} passes with a lower AIC and is named"
 #: A CV that spans at least this (% of output) keeps the experiment texts' 0-100 % levels; a narrower one gets
 #: them mapped onto its own range (:func:`in_loop_range`).
 WIDE_CV_SPAN = 50.0
@@ -363,15 +369,22 @@ def _fit_ranked(log, base: _Baseline, to_fit, say, progress, options=NO_OPTIONS)
     return fitted
 
 
-def _validate(log, base: _Baseline, fitted, progress, options=NO_OPTIONS):
-    """Validate the baseline and every candidate that passed the in-sample gate; adds their reasons.
+def _validate(log, base: _Baseline, fitted, progress, options=NO_OPTIONS, validate_all: bool = False):
+    """Validate the baseline and the candidates that passed the in-sample gate; adds their reasons.
+
+    The candidates are validated in the order of their AIC, lowest first.  The first that passes is the
+    named cause whatever the others' validation (the decision names the significant candidate with the
+    lowest AIC), so the ones after it are not validated unless ``validate_all``: they keep the reason
+    :data:`NOT_NEEDED` and no validation MSE (docs/diagnose.md, "Speed").
 
     Returns the baseline's ``(validation_mse, first_fold_fit)``.
     """
     full_fit = base.fit if base.fit.model is SOPDT else None
     val_b, val_fit_b = validate_baseline(log, base.params, progress, full_fit=full_fit, options=options)
-    for c in fitted:
-        if c["reasons"]:
+    named = None
+    for c in sorted((c for c in fitted if not c["reasons"]), key=lambda c: c["aic"]):
+        if named is not None and not validate_all:
+            c["reasons"].append(NOT_NEEDED.format(named=named))
             continue
         c["validation_mse"], c["validation_fit"] = (
             validate_cause(log, c["cause"], c["params"], progress, full_fit=c["fit"], options=c["options"])
@@ -381,6 +394,8 @@ def _validate(log, base: _Baseline, fitted, progress, options=NO_OPTIONS):
         elif not (c["validation_mse"] <= VALIDATION_RATIO * val_b
                   or _explains_held_out(c["validation_mse"], val_b, base.floor)):
             c["reasons"].append(f"validation MSE ratio {c['validation_mse'] / val_b:.3g} > {VALIDATION_RATIO:g}")
+        if not c["reasons"] and named is None:
+            named = c["cause"]
     return val_b, val_fit_b
 
 
@@ -465,7 +480,7 @@ def in_loop_range(text: str, cv) -> str:
 
 def diagnose(log, *, baseline=None, causes=None, progress: Callable[[str], None] | None = None,
              max_fits: int = MAX_FITS, validate: bool = True, ic: str | None = None,
-             load="auto") -> Diagnosis:
+             load="auto", validate_all: bool = False) -> Diagnosis:
     """Diagnose a log: residual findings, ranked and fitted extensions, the named cause and its gain.
 
     Parameters
@@ -489,6 +504,10 @@ def diagnose(log, *, baseline=None, causes=None, progress: Callable[[str], None]
         always, on segments of that many seconds; None, never.  A baseline given with a load estimate
         brings its own.  Every extension, the ranking and the validation then run with the baseline's
         load (:class:`~hotrod_nlp.diagnosis.causes.base.FitOptions`), so a load step is not a cause.
+    validate_all : bool
+        Validate every candidate that passes the in-sample gate.  By default the validation stops at the
+        first one (lowest AIC first) that passes: it is the named cause whatever the others' validation,
+        which the others' reason then says (:data:`NOT_NEEDED`).
 
     Returns
     -------
@@ -508,11 +527,14 @@ def diagnose(log, *, baseline=None, causes=None, progress: Callable[[str], None]
         segment = _load_request(log, load)
         say("fitting the baseline SOPDT" + ("" if segment is None else " with an unmeasured load (closed loop)"))
         baseline = fit(log, SOPDT, progress=progress, **ic_options, **({} if segment is None else {"load": segment}))
-    options = FitOptions(ic=ic, cv_offset=load_offset(baseline))
     # the gain-aligned frame (diagnosis.mirror): a negative gain is diagnosed on the negated PV, the
     # findings are tested on the log itself (they sign by the gain), the results mapped back below
     sign = gain_sign(baseline.params)
     work_log, work_fit = (log, baseline) if sign > 0 else (mirror_log(log), mirror_fit(baseline))
+    # every problem this diagnosis solves is kept (diagnosis.reuse), the baseline's first
+    memo = FitMemo()
+    memo.seed(work_log, work_fit)
+    options = FitOptions(ic=ic, cv_offset=load_offset(baseline), memo=memo)
     base = _Baseline.of(work_log, work_fit, findings=fit_findings(log, baseline) if sign < 0 else None)
 
     say("ranking candidate extensions (linearised, no fit)")
@@ -520,7 +542,7 @@ def diagnose(log, *, baseline=None, causes=None, progress: Callable[[str], None]
     fitted = _fit_ranked(work_log, base, _to_fit(ranking, max_fits, base.findings, options.cv_offset is not None), say, progress, options)
     val_b = val_fit_b = None
     if validate and any(not c["reasons"] for c in fitted):
-        val_b, val_fit_b = _validate(work_log, base, fitted, progress, options)
+        val_b, val_fit_b = _validate(work_log, base, fitted, progress, options, validate_all)
     if sign < 0:
         fitted, val_fit_b = [_mirrored_back(c) for c in fitted], mirror_fit(val_fit_b)
     candidates = _candidates(fitted, dict(ranking), validate)

@@ -32,6 +32,7 @@ from typing import Callable, Iterator
 import numpy as np
 from scipy.optimize import minimize_scalar
 
+from hotrod_nlp.diagnosis.reuse import FitMemo, memo_fit
 from hotrod_nlp.errors import OptionError
 from hotrod_nlp.ident.integrate import simulate_output, substeps_for
 from hotrod_nlp.ident.models import Model, Parameter
@@ -64,10 +65,13 @@ class FitOptions:
     the process when the load does: every extension, every validation fold and the ranking then
     run with the same load (:func:`hotrod_nlp.diagnosis.diagnose.diagnose`, docs/diagnose.md).
     A ``cv_transform`` (a valve) acts on the CV alone; the load is added after it.
+    ``memo`` (a :class:`~hotrod_nlp.diagnosis.reuse.FitMemo`, or None) keeps the diagnosis's solved
+    problems: an outer search on a CV transform asks it before it solves one.
     """
 
     ic: str | None = None
     cv_offset: np.ndarray | None = None
+    memo: FitMemo | None = None
 
     def kwargs(self) -> dict:
         """The keyword arguments of the fit."""
@@ -247,8 +251,10 @@ def fit_cv_transform(cause: Cause, log, start: dict, weights, progress, bounds=N
                 progress(f"fitting {cause.id}: {name} {b:.3g}")
             # each value re-solves the cached SOPDT NLP warm-started from the previous value's
             # solution (parameters, dead time and states), so a step costs a few IPOPT iterations
-            r = fit(options.log_for(log, cause.cv_transform(cv, b)), cause.model, start=warm["params"],
-                    weights=weights, warm=warm["fit"], **options.kwargs())
+            # (an identical problem solved before -- the baseline at the lower bound, a width a previous
+            # search at the same transform solved -- is taken from the diagnosis's memo, diagnosis.reuse)
+            r = memo_fit(options.memo, options.log_for(log, cause.cv_transform(cv, b)), cause.model,
+                         start=warm["params"], weights=weights, warm=warm["fit"], **options.kwargs())
             cache[b] = r
             if r.success:
                 warm["params"], warm["fit"] = dict(r.params), r
