@@ -353,3 +353,72 @@ def test_three_state_exact_path_agrees_with_rk4():
     rk4 = setpoint_step(plant3, _worksheet_pid(), 250.0, method="rk4", **kw)
     assert exact.saturated_s > 0
     np.testing.assert_allclose(rk4.pv, exact.pv, atol=1e-8)
+
+
+# -- the exact path in C (issue 13: tuning.native) ----------------------------------------------------------------
+
+
+def _exact_plants():
+    from hotrod_nlp.ident.models import FOPDT, INTEGRATING, SOPDT3
+    return ((SOPDT, HOTROD), (FOPDT, {"gain": G, "tau1": T1 + T2, "dead_time": THETA, "ambient": TA}),
+            (SOPDT3, {**HOTROD, "tau3": 12.5}), (INTEGRATING, {"gain": 0.02, "tau1": 45.0, "dead_time": THETA,
+                                                                "cv_balance": 30.0}))
+
+
+@pytest.mark.parametrize("kw", [dict(), dict(pv_quantum=1.0, setpoint_weight=0.0),
+                                dict(anti_windup="back_calculation", derivative_filter=3.0, pv_quantum=0.5,
+                                     setpoint_weight=0.6),
+                                dict(anti_windup="none", update=7.3, pv_quantum=0.1)])
+def test_native_exact_loop_is_the_python_loop_bit_for_bit(kw):
+    """Where a C compiler is present the exact path runs its loop in C (hotrod_nlp.tuning.native); the
+    Python loop (``compiled=False``) is the reference: every array identical to the last bit, signed zeros
+    included (the same IEEE operations in the same order), over a saturating setpoint step, a negative-going
+    PV (rounded -0.0 must be Python's 0) and a load step, on one, two and three states."""
+    from hotrod_nlp.tuning import native
+    from hotrod_nlp.tuning.closed_loop import _run_loop
+    if not native.native_available():
+        pytest.skip("no C compiler here: the Python loop runs (what this test compares against)")
+    for model, params in _exact_plants():
+        plant_x = compile_plant(model, params)
+        pid = _worksheet_pid(**kw)
+        time = np.arange(int(round(900 / pid.update)) + 1) * pid.update
+        sp = np.where(time >= 5.0, 250.0, 114.0)
+        loads = np.where(time >= 450.0, -60.0, 0.0)
+        ref = _run_loop(plant_x, pid, "exact", 10, 114.0, time, sp, loads, compiled=False)
+        fast = _run_loop(plant_x, pid, "exact", 10, 114.0, time, sp, loads)
+        assert np.max(ref[2]) == 100.0                       # the run saturates
+        for a, b in zip(ref, fast):
+            assert a.dtype == b.dtype and a.shape == b.shape
+            assert a.tobytes() == b.tobytes()                # bit for bit, the sign of zero included
+
+
+def test_native_loop_refuses_what_python_refuses(plant):
+    """A PV that leaves the float range under PV rounding makes Python's round() raise; the C loop stops
+    and the Python loop runs, so the same error is raised whichever loop is in use."""
+    from hotrod_nlp.tuning.closed_loop import _run_loop
+    pid = PID(kc=0.5, ti=200.0, pv_quantum=1.0)
+    time = np.arange(200) * 1.0
+    sp = np.full(time.size, 250.0)
+    for bad in (math.inf, math.nan):            # round(inf): OverflowError, round(nan): ValueError
+        loads = np.where(time >= 50.0, bad, 0.0)
+        errors = []
+        for compiled in (False, True):
+            with pytest.raises((OverflowError, ValueError)) as info:
+                _run_loop(plant, pid, "exact", 10, 114.0, time, sp, loads, compiled=compiled)
+            errors.append((type(info.value), str(info.value)))
+        assert errors[0] == errors[1]
+
+
+def test_without_a_compiler_the_python_loop_runs(monkeypatch):
+    """HOTROD_NO_NATIVE=1 (as without cc) leaves the Python loop: the C loop reports itself unused and the
+    tuning's runs still come out; a setpoint step on the Hot Rod SOPDT gives the metrics of the C loop to the
+    last bit (the reference is the other loop, run in this process before the switch)."""
+    from hotrod_nlp.tuning import native
+    pid = PID(kc=0.5, ti=200.0, pv_quantum=1.0)
+    before = setpoint_step(compile_plant(SOPDT, HOTROD), pid, 250.0, start_pv=114.0)
+    monkeypatch.setenv("HOTROD_NO_NATIVE", "1")
+    monkeypatch.setattr(native, "_FUNC", [])          # looked up again under the new environment
+    assert native.native_available() is False
+    after = setpoint_step(compile_plant(SOPDT, HOTROD), pid, 250.0, start_pv=114.0)
+    assert (after.iae.hex(), after.overshoot_pct.hex()) == (before.iae.hex(), before.overshoot_pct.hex())
+    assert after.pv.tobytes() == before.pv.tobytes()

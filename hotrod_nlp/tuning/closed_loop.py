@@ -103,6 +103,7 @@ from scipy.linalg import expm
 
 from hotrod_nlp.errors import OptionError
 from hotrod_nlp.ident.integrate import rk4_piece
+from hotrod_nlp.tuning import native
 
 __all__ = [
     "PID",
@@ -327,6 +328,7 @@ class Plant:
         b_old = phi2 @ gb1
         b_new = gb2
         c = phi2 @ ge1 + ge2
+        self._cache[("exact_transition", update)] = (Ad, b_old, b_new, c)   # for the compiled loop (native.py)
         # Plain Python floats: for a handful of states this is several times faster than
         # small numpy products inside the per-update loop (the lambda search runs it ~80 times).
         rows = [(tuple(Ad[i]), float(b_old[i]), float(b_new[i]), float(c[i])) for i in range(n)]
@@ -638,9 +640,11 @@ def _run_loop(plant: Plant, pid: PID, method: str, substeps: int, start_pv: floa
     The RK4 path runs the loop as one compiled CasADi map over the horizon
     (:meth:`Plant._loop_function`) unless ``compiled`` is False: the Python loop, update by update,
     kept as the reference the compiled one is tested against bit for bit.  The exact path runs the
-    Python loop: on two states its few float products cost about what CasADi's virtual machine
-    does (measured on the Hot Rod's 1401 updates: 4.1 ms, against 4.8 ms as a mapaccum and 3.4 ms
-    fully expanded, with the same numbers), so it is not compiled.
+    same loop in C (:mod:`hotrod_nlp.tuning.native`: the same double operations in the same order,
+    tested bit for bit) where a C compiler is present and unless ``compiled`` is False, else the
+    Python loop: CasADi's virtual machine is no faster than Python on two states (measured on the
+    Hot Rod's 1401 updates: 4.1 ms in Python, 4.8 ms as a mapaccum, 3.4 ms fully expanded), the C
+    loop takes about 0.05 ms.
     """
     T = pid.update
     n_steps = time.size - 1
@@ -652,6 +656,14 @@ def _run_loop(plant: Plant, pid: PID, method: str, substeps: int, start_pv: floa
     weighted = b != 1.0
     if compiled and method == "rk4" and plant.compiled_loop:
         return _run_compiled_loop(plant, g, substeps, T, m, x, u0, start_pv, time, sp, loads)
+    if compiled and method == "exact" and type(plant)._stepper is Plant._stepper:
+        # the same loop in C where it is available (tuning.native: the same operations, bit for bit); a
+        # plant whose stepper adds a valve (robust._ValvePlant) keeps the Python loop
+        bias = u0 - kc * (b - 1.0) * start_pv if weighted else u0
+        done = native.exact_loop(plant._cache[("exact_transition", T)], plant.linear[3], plant.linear[4], x, u0, m,
+                                 g, bias, sp, loads)
+        if done is not None:
+            return done
 
     pv, pvm, cv, v_out = [], [], [], []
     hist = [u0] * (m + 1)      # cv_{k-m-1} is hist[k]: before the start, the steady CV

@@ -1,0 +1,249 @@
+r"""The exact-path closed loop (:func:`hotrod_nlp.tuning.closed_loop._run_loop`, ``method="exact"``) as a
+small C function, compiled once per machine where a C compiler is present.
+
+Why: the tuning simulates the closed loop a few hundred times per loop (456 runs on the Hot Rod), and
+on the exact linear path each run is about 1400 updates of a dozen float operations that the Python
+loop spends ~2.5 µs each on.  The same operations in C take nanoseconds, so one run costs the call.
+
+The same numbers, bit for bit: the C loop performs the Python loop's IEEE-754 double operations, one
+by one, in the same order (each sum left to right, with the Python loop's leading ``0 +`` where it
+has one: two states written out without it, one and three states with it), and the PV rounding
+``quantum * round(y / quantum)`` is ``quantum * (nearbyint(z) + 0.0)`` (round half to even under the
+default rounding mode, as Python's ``round``; the ``+ 0.0`` makes a rounded -0.0 the integer 0 that
+Python's ``round`` returns).  It is compiled with ``-O2 -fno-fast-math -ffp-contract=off``, so the
+compiler neither reorders nor fuses them (no FMA).  ``tests/test_closed_loop.py`` compares the two
+loops bit for bit on the plants and PIDs the tuning runs.
+
+Where the Python loop raises (a PV that is not finite under PV rounding: ``round`` of NaN or
+infinity), the C function returns the update at which it stopped and the caller runs the Python
+loop, which raises as before.
+
+Fallback: without a C compiler (``cc`` on the ``PATH``, or ``$CC``), when compiling fails, or with
+``HOTROD_NO_NATIVE=1`` in the environment, :func:`exact_loop` is None and the Python loop runs.
+The shared library is cached in ``$HOTROD_CACHE`` (default ``$XDG_CACHE_HOME/hotrod_nlp``, else
+``~/.cache/hotrod_nlp``), named by a hash of the source, the flags and the platform, written to a
+temporary name and renamed into place, so processes that compile it at the same moment (two test
+workers) never load a half-written file; a folder that cannot be written falls back to a
+temporary folder of this process.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import hashlib
+import os
+import platform
+import shutil
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+__all__ = ["exact_loop", "native_available", "NATIVE_STATES", "C_FLAGS"]
+
+#: State counts the C loop serves: the ones whose Python sums it reproduces exactly (FOPDT, the SOPDT
+#: family and the integrating model, SOPDT3); other plants run the Python loop.
+NATIVE_STATES = (1, 2, 3)
+#: Compiler flags: optimised, but IEEE-exact (no reassociation, no fused multiply-add).
+C_FLAGS = ("-O2", "-fPIC", "-shared", "-fno-fast-math", "-ffp-contract=off", "-fno-strict-aliasing")
+#: Seconds a compile may take before the Python loop is used instead.
+COMPILE_TIMEOUT_S = 60
+
+_SOURCE = r"""
+#include <math.h>
+
+/* One closed-loop run of hotrod_nlp.tuning.closed_loop._run_loop (method "exact"), operation for
+   operation.  pid: kc, b, ki, d_decay, d_gain, back, lo, hi, quantum, integral0, and the flags
+   weighted, conditional, quantized.  Returns -1 when the run completed, else the update k at which
+   the PV rounding met a value Python's round() refuses (the caller then runs the Python loop). */
+static double pv_of(int n, const double *c, double y0, const double *x) {
+    if (n == 2) return c[0] * x[0] + c[1] * x[1] + y0;
+    double s = 0.0 + c[0] * x[0];
+    for (int j = 1; j < n; j++) s = s + c[j] * x[j];
+    return s + y0;
+}
+
+long hotrod_exact_loop(int n, int m, long n_steps, const double *a, const double *bo, const double *bn,
+                       const double *cc, const double *cout, double y0, const double *x0, double u0,
+                       const double *pid, int weighted, int conditional, int quantized,
+                       const double *sp, const double *load,
+                       double *pv, double *pvm, double *cv, double *vout, double *hist) {
+    double kc = pid[0], b = pid[1], ki = pid[2], d_decay = pid[3], d_gain = pid[4], back = pid[5];
+    double lo = pid[6], hi = pid[7], quantum = pid[8], integral = pid[9];
+    double x[3], xn[3];
+    for (int i = 0; i < n; i++) x[i] = x0[i];
+    for (long i = 0; i <= m; i++) hist[i] = u0;
+    double deriv = 0.0;
+    double y = pv_of(n, cout, y0, x);
+    double y_prev_meas = y;
+    if (quantized) {
+        double z = y / quantum;
+        if (!isfinite(z)) return 0;
+        y_prev_meas = quantum * (nearbyint(z) + 0.0);
+    }
+    for (long k = 0; k <= n_steps; k++) {
+        if (k) y = pv_of(n, cout, y0, x);
+        double ym = y;
+        if (quantized) {
+            double z = y / quantum;
+            if (!isfinite(z)) return k;
+            ym = quantum * (nearbyint(z) + 0.0);
+        }
+        pv[k] = y;
+        pvm[k] = ym;
+        double e = sp[k] - ym;
+        double prop = weighted ? kc * (b * sp[k] - ym) : kc * e;
+        deriv = d_decay * deriv - d_gain * (ym - y_prev_meas);
+        y_prev_meas = ym;
+        double increment = ki * e;
+        double v = prop + integral + increment + deriv;
+        if (conditional && ((v > hi && increment > 0) || (v < lo && increment < 0))) {
+            v = prop + integral + deriv;
+        } else {
+            integral += increment;
+        }
+        double u = lo > v ? lo : v;
+        if (hi < u) u = hi;
+        if (back != 0.0) integral += back * (u - v);
+        cv[k] = u;
+        vout[k] = v;
+        if (k == n_steps) break;
+        hist[m + 1 + k] = u;
+        double u_old = hist[k] + load[k], u_new = hist[k + 1] + load[k];
+        for (int i = 0; i < n; i++) {
+            const double *ai = a + i * n;
+            double s;
+            if (n == 2) {
+                s = ai[0] * x[0] + ai[1] * x[1];
+            } else {
+                s = 0.0 + ai[0] * x[0];
+                for (int j = 1; j < n; j++) s = s + ai[j] * x[j];
+            }
+            xn[i] = s + bo[i] * u_old + bn[i] * u_new + cc[i];
+        }
+        for (int i = 0; i < n; i++) x[i] = xn[i];
+    }
+    return -1;
+}
+"""
+
+_D = ctypes.POINTER(ctypes.c_double)
+_ARGTYPES = [ctypes.c_int, ctypes.c_int, ctypes.c_long, _D, _D, _D, _D, _D, ctypes.c_double, _D, ctypes.c_double,
+             _D, ctypes.c_int, ctypes.c_int, ctypes.c_int, _D, _D, _D, _D, _D, _D, _D]
+
+
+def _cache_dir() -> Path:
+    if os.environ.get("HOTROD_CACHE"):
+        return Path(os.environ["HOTROD_CACHE"])
+    base = os.environ.get("XDG_CACHE_HOME") or str(Path.home() / ".cache")
+    return Path(base) / "hotrod_nlp"
+
+
+def _compiler() -> str | None:
+    cc = os.environ.get("CC") or "cc"
+    return shutil.which(cc)
+
+
+def _build(cc: str, folder: Path, name: str) -> Path | None:
+    """Compile the source into ``folder/name`` (temporary name, then an atomic rename); None on failure."""
+    folder.mkdir(parents=True, exist_ok=True)
+    target = folder / name
+    if target.is_file():
+        return target
+    with tempfile.TemporaryDirectory(dir=folder) as work:
+        src = Path(work) / "loop.c"
+        src.write_text(_SOURCE, encoding="utf-8")
+        out = Path(work) / name
+        try:
+            done = subprocess.run([cc, *C_FLAGS, "-o", str(out), str(src), "-lm"], capture_output=True,
+                                  timeout=COMPILE_TIMEOUT_S, check=False)
+        except (OSError, subprocess.SubprocessError):
+            return None
+        if done.returncode != 0 or not out.is_file():
+            return None
+        os.replace(out, target)
+    return target
+
+
+def _load():
+    """The compiled ``hotrod_exact_loop``, or None (module docstring: fallback)."""
+    if os.environ.get("HOTROD_NO_NATIVE") == "1":
+        return None
+    cc = _compiler()
+    if cc is None:
+        return None
+    tag = hashlib.sha256("\0".join([_SOURCE, *C_FLAGS, cc, platform.machine(), platform.system(),
+                                    sys.implementation.cache_tag or ""]).encode()).hexdigest()[:16]
+    name = f"closed_loop_{tag}.so"
+    path = None
+    for folder in (_cache_dir(), Path(tempfile.gettempdir()) / f"hotrod_nlp_{os.getpid()}"):
+        try:
+            path = _build(cc, folder, name)
+        except OSError:
+            path = None
+        if path is not None:
+            break
+    if path is None:
+        return None
+    try:
+        func = ctypes.CDLL(str(path)).hotrod_exact_loop
+    except (OSError, AttributeError):
+        return None
+    func.argtypes = _ARGTYPES
+    func.restype = ctypes.c_long
+    return func
+
+
+_FUNC: list = []   # [function or None] once looked up
+
+
+def _function():
+    if not _FUNC:
+        _FUNC.append(_load())
+    return _FUNC[0]
+
+
+def native_available() -> bool:
+    """Whether the compiled loop is in use in this process (module docstring: fallback)."""
+    return _function() is not None
+
+
+def _ptr(a: np.ndarray):
+    return a.ctypes.data_as(_D)
+
+
+def exact_loop(linear_step, c_out, y0: float, x0, u0: float, m: int, numbers: dict, integral0: float,
+               sp: np.ndarray, loads: np.ndarray):
+    """``(pv, pv_measured, cv, cv_unclamped)`` of one exact-path run, or None when the C loop is not
+    available or stopped (the caller then runs the Python loop).
+
+    ``linear_step`` is ``(Ad, b_old, b_new, c)`` of the exact transition
+    :math:`x^+ = A_d x + b_{old} u_{old} + b_{new} u_{new} + c`, ``c_out``/``y0`` the output
+    :math:`y = c^T x + y_0`, ``numbers`` the PID's :func:`~hotrod_nlp.tuning.closed_loop._pid_numbers`,
+    ``integral0`` the bumpless integral at the start."""
+    func = _function()
+    n = len(c_out)
+    if func is None or n not in NATIVE_STATES:
+        return None
+    quantum = numbers["quantum"]
+    if quantum is not None and quantum == 0:
+        return None   # the Python loop's division raises: let it
+    ad, bo, bn, cc = (np.ascontiguousarray(v, dtype=float) for v in linear_step)
+    cout = np.ascontiguousarray(c_out, dtype=float)
+    x = np.ascontiguousarray(x0, dtype=float)
+    b = numbers["b"]
+    pid = np.array([numbers["kc"], b, numbers["ki"], numbers["d_decay"], numbers["d_gain"], numbers["back"],
+                    numbers["lo"], numbers["hi"], 1.0 if quantum is None else quantum, integral0], dtype=float)
+    sp = np.ascontiguousarray(sp, dtype=float)
+    loads = np.ascontiguousarray(loads, dtype=float)
+    size = sp.size
+    out = np.empty((4, size))
+    hist = np.empty(m + size + 1)
+    stopped = func(n, m, size - 1, _ptr(ad), _ptr(bo), _ptr(bn), _ptr(cc), _ptr(cout), float(y0), _ptr(x),
+                   float(u0), _ptr(pid), int(b != 1.0), int(bool(numbers["conditional"])), int(quantum is not None),
+                   _ptr(sp), _ptr(loads), _ptr(out[0]), _ptr(out[1]), _ptr(out[2]), _ptr(out[3]), _ptr(hist))
+    if stopped != -1:
+        return None
+    return out[0].copy(), out[1].copy(), out[2].copy(), out[3].copy()
