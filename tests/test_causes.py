@@ -16,11 +16,14 @@ import pytest
 
 from hotrod_nlp.cli import main
 from hotrod_nlp.diagnosis import causes
-from hotrod_nlp.diagnosis.causes import Cause, registered
+from hotrod_nlp.diagnosis.causes import Cause, registered, with_cv
+from hotrod_nlp.diagnosis.causes.backlash import play
 from hotrod_nlp.diagnosis.causes.heater_sensor import heater_sensor_extension, lag
 from hotrod_nlp.diagnosis.diagnose import diagnose
 from hotrod_nlp.diagnosis.residuals import residual_tests
-from hotrod_nlp.ident.models import Parameter
+from hotrod_nlp.diagnosis.reuse import FitMemo
+from hotrod_nlp.ident.models import SOPDT, Parameter
+from hotrod_nlp.ident.shooting import fit
 from hotrod_nlp.io import log_from_arrays
 from problems.plant import VirtualHotRod, simulate_plant, staircase
 
@@ -96,3 +99,36 @@ def test_signatures_name_registered_residual_tests():
     tests = {t.id for t in residual_tests()}
     for cause_id in causes.cause_ids():
         assert causes.get(cause_id).signature and set(causes.get(cause_id).signature) <= tests, cause_id
+
+
+#: Relative agreement of two IPOPT optima of one NLP from different starts (issue 13: speed changes may move
+#: parameters by the solver tolerance only, "say 1e-6 relative").
+SAME_OPTIMUM_RTOL = 1e-6
+
+
+def test_the_memo_answers_a_width_zero_play_with_the_baseline():
+    # truth: a play of width 0 is the identity on the CV (backlash.play), so the outer search's fit at its
+    # lower bound solves the baseline's own NLP, and the memo (diagnosis.reuse) answers it with the baseline
+    # fit; a fresh solve of that NLP from the start the search used before the memo (the previous width's
+    # solution, here the baseline 2 % off) must reach the same optimum to the solver tolerance
+    plant = VirtualHotRod(noise_sd=NOISE_SD, resolution=1.0, sample_period=2.0)
+    time = np.arange(900) * 2.0
+    cv = staircase(900, levels=(10, 60, 30, 80), hold=200, lead=60)
+    log = log_from_arrays(time, cv, simulate_plant(plant, time, cv, rng=np.random.default_rng(5))[0],
+                          names=("time", "CO", "PV"))
+    # started at the plant's own values (no ARX start needed: any start that reaches the optimum will do)
+    base = fit(log, start={k: getattr(plant, k) for k in ("gain", "tau1", "tau2", "ambient", "dead_time")})
+    memo = FitMemo()
+    memo.seed(log, base)
+    widthless = with_cv(log, play(log.cv, 0.0))
+    start = {k: 1.02 * v for k, v in base.params.items()}
+    kept = memo.fit(widthless, SOPDT, start=start)
+    assert (memo.hits, memo.solved) == (1, 0)
+    fresh = fit(widthless, SOPDT, start=start)
+    assert fresh.success
+    for name, value in fresh.params.items():
+        assert kept.params[name] == pytest.approx(value, rel=SAME_OPTIMUM_RTOL), name
+    assert kept.mse == pytest.approx(fresh.mse, rel=SAME_OPTIMUM_RTOL)
+    # a play of 2 % is another problem: solved, not answered from the memo
+    assert memo.fit(with_cv(log, play(log.cv, 2.0)), SOPDT, start=start).mse > kept.mse
+    assert (memo.hits, memo.solved) == (1, 1)

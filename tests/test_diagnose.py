@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 from hotrod_nlp.diagnosis.causes import cause_ids, effect_parameter
-from hotrod_nlp.diagnosis.diagnose import diagnose
+from hotrod_nlp.diagnosis.diagnose import AIC_MARGIN, EXPLAINED_FRACTION, NOT_NEEDED, diagnose
 from problems.hidden import CAUSES, hidden_problem
 
 EFFECT_RTOL = 0.2  # issue 4 target: effect magnitude within 20 % of the truth
@@ -85,6 +85,37 @@ def test_json_keys_are_the_issue_interface():
     assert out["cause"] in cause_ids() + ("none",)
     assert set(out["gain"]) >= {"mse_ratio", "validation_mse_ratio", "aic_delta"}
     assert isinstance(out["explanation"], str) and out["explanation"]
+
+
+@SATURATION_GROUP
+def test_validation_stops_at_the_named_cause():
+    # truth: the decision names the significant candidate with the lowest AIC (diagnose._decide), so a
+    # candidate whose AIC is above a validated significant one's cannot be named whatever its own validation;
+    # it is left unvalidated (docs/diagnose.md, "Speed") and says so.  On this record ambient_drift passes the
+    # in-sample gate behind saturation (the thresholds are diagnose's constants, exact comparisons)
+    d = _diagnosis(_short_problem("saturation"), max_fits=2)
+    named = d.candidate(d.cause)
+    skipped = [c for c in d.candidates if c.reason == NOT_NEEDED.format(named=d.cause)]
+    assert named is not None and named.validation_mse is not None and skipped
+    excess = d.baseline["mse"] - d.noise_floor["floor"]
+    for c in skipped:
+        assert c.aic > named.aic and c.validation_mse is None and not c.significant
+        assert d.baseline["mse"] - c.mse >= EXPLAINED_FRACTION * excess and c.aic - d.baseline["aic"] < AIC_MARGIN
+
+
+@pytest.mark.slow
+def test_validating_every_candidate_names_the_same_cause():
+    # truth: the full validation (every candidate that passes the in-sample gate, the behaviour before issue 13);
+    # the named cause, its gain and its validation MSE are the same fits, so they agree to round-off (1e-9)
+    problem = _short_problem("saturation")
+    lazy = _diagnosis(problem, max_fits=2)
+    full = diagnose(problem.log, max_fits=2, validate_all=True)
+    assert full.cause == lazy.cause
+    for key in ("mse_ratio", "validation_mse_ratio", "aic_delta"):
+        assert full.gain[key] == pytest.approx(lazy.gain[key], rel=1e-9)
+    assert full.candidate(lazy.cause).validation_mse == pytest.approx(lazy.candidate(lazy.cause).validation_mse,
+                                                                       rel=1e-9)
+    assert all(c.validation_mse is not None for c in full.candidates if c.reason == "significant")
 
 
 def _hotrod_diagnosis(log):
