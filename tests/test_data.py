@@ -496,3 +496,45 @@ def test_quote_is_a_python_literal_of_a_prefix(text, ascii_only):
     assert (text.startswith(value) and len(value) < len(text)) if cut else value == text
     assert len(literal) - 2 <= QUOTE_LIMIT
     assert quoted.isprintable() and (quoted.isascii() or not ascii_only)
+
+
+# ----------------------------------------------------------------------------- cells to numbers (issue 13)
+
+_CELL_TEXT = st.one_of(
+    st.floats(allow_nan=False, allow_infinity=False).map(repr),
+    st.integers(-10 ** 6, 10 ** 6).map(str),
+    st.sampled_from(["+.5", "5.", "5.e3", "-007", "1E-3"]),
+    st.sampled_from(["nan", "NaN", "-inf", "Infinity", "1_0", "1e+0_5", " 1", "2 ", "\u00a03", "1e999", "1,5",
+                     "", "Bad Input", "#N/A", "\u0663.\u0665", "\uff11\uff12", "0x10", "1e", "+", "."]),
+)
+
+
+@settings(max_examples=80, deadline=None)
+@given(st.lists(_CELL_TEXT, min_size=1, max_size=12), st.booleans())
+def test_numbers_reads_exactly_the_number_cells(cells, mask):
+    # Truth: the documented rule of io.cells -- a cell is a value when it is a NUMBER (io.table.NUMBER, decimal
+    # point) and finite, its value float(cell); any other cell is refused at its line, or is NaN when masked.
+    # The fast path (numpy over the whole column) must agree with it cell by cell (exactly: same float).
+    from hotrod_nlp.io.cells import numbers
+    from hotrod_nlp.io.table import NUMBER, Table
+
+    table = Table("t.csv", ["v"], [(i + 2, [c]) for i, c in enumerate(cells)], ",", ".", [])
+    good = [NUMBER.fullmatch(c) is not None and np.isfinite(float(c)) for c in cells]
+    out_of_range = [NUMBER.fullmatch(c) is not None and not np.isfinite(float(c)) for c in cells]
+    if all(good):
+        values, bad = numbers(table, 0, can_mask=True, mask=mask)
+        assert bad is None
+        assert values.tolist() == [float(c) for c in cells]  # exact: the same conversion
+    elif all(g or o for g, o in zip(good, out_of_range)):
+        with pytest.raises(LogError, match="out of the floating-point range"):
+            numbers(table, 0, can_mask=True, mask=mask)
+    elif mask:
+        values, bad = numbers(table, 0, can_mask=True, mask=True)
+        assert bad.tolist() == [not g for g in good]
+        assert [v for v, g in zip(values.tolist(), good) if g] == [float(c) for c, g in zip(cells, good) if g]
+        assert np.isnan(values[~np.array(good)]).all()
+    else:
+        first = good.index(False)
+        with pytest.raises(LogError) as raised:
+            numbers(table, 0, can_mask=True, mask=False)
+        assert f"line {first + 2}" in str(raised.value)
