@@ -14,7 +14,8 @@ import numpy as np
 import pytest
 
 from hotrod_nlp.diagnosis.causes import cause_ids, effect_parameter
-from hotrod_nlp.diagnosis.diagnose import AIC_MARGIN, EXPLAINED_FRACTION, NOT_NEEDED, diagnose
+from hotrod_nlp.diagnosis.diagnose import (AIC_MARGIN, EXPLAINED_FRACTION, INDISTINGUISHABLE_RATIO, NOT_NEEDED,
+                                           diagnose)
 from problems.hidden import CAUSES, hidden_problem
 
 EFFECT_RTOL = 0.2  # issue 4 target: effect magnitude within 20 % of the truth
@@ -91,8 +92,9 @@ def test_json_keys_are_the_issue_interface():
 def test_validation_stops_at_the_named_cause():
     # truth: the decision names the significant candidate with the lowest AIC (diagnose._decide), so a
     # candidate whose AIC is above a validated significant one's cannot be named whatever its own validation;
-    # it is left unvalidated (docs/diagnose.md, "Speed") and says so.  On this record ambient_drift passes the
-    # in-sample gate behind saturation (the thresholds are diagnose's constants, exact comparisons)
+    # it is left unvalidated (docs/diagnose.md, "Speed") and says so, unless the data cannot tell it from the
+    # named one (MSE within INDISTINGUISHABLE_RATIO).  On this record ambient_drift passes the in-sample gate
+    # behind saturation (the thresholds are diagnose's constants, exact comparisons)
     d = _diagnosis(_short_problem("saturation"), max_fits=2)
     named = d.candidate(d.cause)
     skipped = [c for c in d.candidates if c.reason == NOT_NEEDED.format(named=d.cause)]
@@ -100,6 +102,7 @@ def test_validation_stops_at_the_named_cause():
     excess = d.baseline["mse"] - d.noise_floor["floor"]
     for c in skipped:
         assert c.aic > named.aic and c.validation_mse is None and not c.significant
+        assert c.mse > INDISTINGUISHABLE_RATIO * named.mse and c.cause not in d.indistinguishable
         assert d.baseline["mse"] - c.mse >= EXPLAINED_FRACTION * excess and c.aic - d.baseline["aic"] < AIC_MARGIN
 
 

@@ -101,8 +101,8 @@ MAX_FITS = 3
 #: A CV difference larger than this is a move.
 MOVE_TOLERANCE = 1e-9
 #: The reason of a candidate that passed the in-sample gate but was not validated: a candidate with a
-#: lower AIC passed validation, so it is the named cause whatever this one's validation would say
-#: (``diagnose(validate_all=True)`` validates it anyway).
+#: lower AIC passed validation, so it is the named cause whatever this one's validation would say, and this
+#: one's MSE is not within INDISTINGUISHABLE_RATIO of it (``diagnose(validate_all=True)`` validates it anyway).
 NOT_NEEDED = "not validated: {named} passes with a lower AIC and is named"
 #: A CV that spans at least this (% of output) keeps the experiment texts' 0-100 % levels; a narrower one gets
 #: them mapped onto its own range (:func:`in_loop_range`).
@@ -374,8 +374,9 @@ def _validate(log, base: _Baseline, fitted, progress, options=NO_OPTIONS, valida
 
     The candidates are validated in the order of their AIC, lowest first.  The first that passes is the
     named cause whatever the others' validation (the decision names the significant candidate with the
-    lowest AIC), so the ones after it are not validated unless ``validate_all``: they keep the reason
-    :data:`NOT_NEEDED` and no validation MSE (docs/diagnose.md, "Speed").
+    lowest AIC), so the ones after it are validated only when the data cannot tell them from it (MSE within
+    ``INDISTINGUISHABLE_RATIO`` of its, the verdict's ``indistinguishable``) or ``validate_all``; the others
+    keep the reason :data:`NOT_NEEDED` and no validation MSE (docs/diagnose.md, "Speed").
 
     Returns the baseline's ``(validation_mse, first_fold_fit)``.
     """
@@ -383,8 +384,8 @@ def _validate(log, base: _Baseline, fitted, progress, options=NO_OPTIONS, valida
     val_b, val_fit_b = validate_baseline(log, base.params, progress, full_fit=full_fit, options=options)
     named = None
     for c in sorted((c for c in fitted if not c["reasons"]), key=lambda c: c["aic"]):
-        if named is not None and not validate_all:
-            c["reasons"].append(NOT_NEEDED.format(named=named))
+        if named is not None and not validate_all and c["mse"] > INDISTINGUISHABLE_RATIO * named["mse"]:
+            c["reasons"].append(NOT_NEEDED.format(named=named["cause"]))
             continue
         c["validation_mse"], c["validation_fit"] = (
             validate_cause(log, c["cause"], c["params"], progress, full_fit=c["fit"], options=c["options"])
@@ -395,7 +396,7 @@ def _validate(log, base: _Baseline, fitted, progress, options=NO_OPTIONS, valida
                   or _explains_held_out(c["validation_mse"], val_b, base.floor)):
             c["reasons"].append(f"validation MSE ratio {c['validation_mse'] / val_b:.3g} > {VALIDATION_RATIO:g}")
         if not c["reasons"] and named is None:
-            named = c["cause"]
+            named = c
     return val_b, val_fit_b
 
 
@@ -506,8 +507,9 @@ def diagnose(log, *, baseline=None, causes=None, progress: Callable[[str], None]
         load (:class:`~hotrod_nlp.diagnosis.causes.base.FitOptions`), so a load step is not a cause.
     validate_all : bool
         Validate every candidate that passes the in-sample gate.  By default the validation stops at the
-        first one (lowest AIC first) that passes: it is the named cause whatever the others' validation,
-        which the others' reason then says (:data:`NOT_NEEDED`).
+        first one (lowest AIC first) that passes: it is the named cause whatever the others' validation;
+        the others are validated only when they are indistinguishable from it, else their reason says
+        why not (:data:`NOT_NEEDED`).
 
     Returns
     -------
