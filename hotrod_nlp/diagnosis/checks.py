@@ -169,12 +169,14 @@ def white_noise_sd(x) -> float:
     return float(1.4826 * np.median(np.abs(d2 - np.median(d2))) / np.sqrt(6.0))
 
 
-def _runs(flags):
-    """(start, stop) of runs of True."""
-    if not flags.any():
-        return []
-    edges = np.diff(np.concatenate(([0], flags.astype(np.int8), [0])))
-    return list(zip(np.flatnonzero(edges == 1).tolist(), np.flatnonzero(edges == -1).tolist()))
+def _runs(flags) -> np.ndarray:
+    """(start, stop) of the runs of True, in order, as a (k, 2) integer array (k = 0 when there are none).
+
+    An array, not a list of pairs: a whole-degree PV holds its value in a run every few samples, a
+    third of a million runs on a million samples.
+    """
+    edges = np.diff(np.concatenate(([0], np.asarray(flags).astype(np.int8), [0])))
+    return np.column_stack((np.flatnonzero(edges == 1), np.flatnonzero(edges == -1))).astype(np.int64)
 
 
 def _smooth(x, width):
@@ -354,9 +356,9 @@ def _cv_at_limits(f: LogFacts) -> list:
     tol = LIMIT_TOLERANCE * f.span
     for limit, at in ((lo, np.abs(f.cv - lo) <= tol), (hi, np.abs(f.cv - hi) <= tol)):
         runs = _runs(at)
-        if not runs:
+        if not runs.size:
             continue
-        a, b = max(runs, key=lambda r: r[1] - r[0])
+        a, b = (int(x) for x in runs[int(np.argmax(runs[:, 1] - runs[:, 0]))])  # the first longest, as max()
         if b - a >= max(5, LIMIT_FRACTION * f.n):
             return [Check("cv_at_limits", "warning",
                           f"the CV sits at its limit {limit:g} from t = {f.time[a]:g} to {f.time[b - 1]:g} s "
@@ -454,7 +456,7 @@ def _frozen_check(t, cv, pv, n):
     cv_span = float(np.ptp(cv))
     threshold = max(CV_CHANGE_FRACTION * cv_span, 3.0 * white_noise_sd(cv))
     same = np.concatenate(([False], np.diff(pv) == 0))  # sample i equals sample i-1
-    runs = np.array(_runs(same), dtype=np.int64).reshape(-1, 2)
+    runs = _runs(same)
     runs[:, 0] -= 1  # the run of equal values starts one sample earlier
     # only the runs long enough are looked at (in order): a whole-degree PV has a run every few samples
     for a, b in runs[runs[:, 1] - runs[:, 0] >= min_len].tolist():
