@@ -58,8 +58,11 @@ Every signal that comes from the CV is filtered *exactly*: the ZOH input delayed
 form of :math:`1/\hat A`, or of :math:`1/\hat A^2` for the instrument) samples to
 :math:`x_{k+1} = \Phi x_k + \Gamma_1 u_{k-m-1} + \Gamma_0 u_{k-m}`, with the integrals from one
 matrix exponential (Van Loan 1978).  The PV, a sampled continuous signal, is filtered with
-linear interpolation between samples (first-order hold).  Each discrete filter runs as a
-transfer function through ``scipy.signal.lfilter``.
+linear interpolation between samples (first-order hold).  Each discrete filter runs as its state
+recursion, every sample at once by a doubling scan in numpy (:func:`_scan`); the PV, the inputs
+and the free response of one prefilter are one scan, and the matrix exponentials of one iteration
+one batched evaluation.  The module imports numpy only (``scipy.signal`` alone costs about 1 s of
+CPU to import, more than the rest of ``hotrod fit``).
 
 Dead time
 ---------
@@ -121,6 +124,8 @@ START_LAG_SAMPLES = 5.0
 STABILITY_MARGIN = 1e-3
 # Brent's golden-section step: the share (3 - sqrt 5)/2 of the longer side of the bracket
 _GOLDEN = (3.0 - math.sqrt(5.0)) / 2.0
+# _scan: a power of the state matrix with every entry below this adds only below round-off
+_SCAN_FLOOR = 1e-250
 # _expm: scale until the norm is below this, then a Taylor series of _TAYLOR_TERMS terms.
 _EXPM_NORM = 0.5
 _TAYLOR_TERMS = 14
@@ -196,56 +201,46 @@ def _companion(poly: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return F, g
 
 
-def _transfer(Phi: np.ndarray, gammas: list) -> tuple[np.ndarray, np.ndarray]:
-    r"""Denominator and the numerators (one per input, per state) of
-    :math:`x_{k+1} = \Phi x_k + \sum_j \Gamma_j w_{j,k}`, state ``i`` as the output.
+def _scan(Phi: np.ndarray, drive: np.ndarray) -> np.ndarray:
+    r"""All states of :math:`s_k = \Phi s_{k-1} + c_k` (:math:`s_{-1} = 0`) along the last axis at once.
 
-    Faddeev-LeVerrier: with :math:`M_0 = I`, :math:`c_k = -\mathrm{tr}(\Phi M_{k-1})/k`,
-    :math:`M_k = \Phi M_{k-1} + c_k I`, the characteristic polynomial is
-    :math:`z^n + c_1 z^{n-1} + \dots + c_n` and :math:`\mathrm{adj}(zI - \Phi) = \sum_{k<n} M_k z^{n-1-k}`,
-    so the numerator of state ``i`` for input ``g`` has the coefficients :math:`(M_k g)_i`.
-    Returns ``den`` (z-polynomial, highest power first) and ``nums[j, i]`` (same length, leading 0).
+    ``drive`` holds :math:`c` with shape ``(..., n, N)``.  A doubling (Hillis & Steele 1986) scan:
+    after the pass with offset :math:`d` every :math:`s_k` holds :math:`\sum_{j=k-2d+1}^{k}
+    \Phi^{k-j} c_j`, so :math:`\lceil \log_2 N \rceil` vectorised passes give the recursion exactly
+    (in place of ``N`` Python steps, and without ``scipy.signal``, whose import costs more than a
+    whole ``hotrod fit``).  The scan stops early when every entry of the power of :math:`\Phi` is
+    below :data:`_SCAN_FLOOR` (the rest would add only below round-off).
     """
-    n = Phi.shape[0]
-    coeffs = [1.0]
-    Ms = [np.eye(n)]
-    for k in range(1, n + 1):
-        P = Phi @ Ms[-1]
-        c = -float(np.trace(P)) / k
-        coeffs.append(c)
-        if k < n:
-            Ms.append(P + c * np.eye(n))
-    den = np.array(coeffs)
-    G = np.column_stack(gammas)                            # (n, inputs)
-    nums = np.zeros((G.shape[1], n, n + 1))                # [input, state, power], power 0 is 0
-    nums[:, :, 1:] = np.transpose(np.array(Ms) @ G, (2, 1, 0))
-    return den, nums
-
-
-def _lfilter(b, a, x):
-    """``scipy.signal.lfilter`` along the last axis (imported here: ``hotrod fit`` imports scipy only
-    for its start)."""
-    from scipy.signal import lfilter
-
-    return lfilter(b, a, x, axis=-1)
+    s = np.array(drive, dtype=float)
+    P = np.asarray(Phi, dtype=float)
+    n_samples = s.shape[-1]
+    d = 1
+    while d < n_samples:
+        s[..., d:] += P @ s[..., :-d]
+        P = P @ P
+        if np.abs(P).max() < _SCAN_FLOOR:
+            break
+        d *= 2
+    return s
 
 
 @dataclass(frozen=True)
 class _Discrete:
-    r"""The exact sampled filters of ``1/poly(p)`` for one sample period and one delay fraction.
+    r"""The exact sampled state recursion of ``1/poly(p)`` (companion state ``[f, p f, ...]``) for one
+    sample period and one delay fraction :math:`\varphi`.
 
-    ``den`` is the z-denominator (the characteristic polynomial of :math:`\Phi = e^{Fh}`);
-    ``foh[i]``, ``zoh[i]`` and ``free[i]`` are the numerators of state ``i`` (:math:`p^i/\mathrm{poly}`)
-    for a first-order-hold signal, for the ZOH input delayed by the fraction ``phi`` of a sample
-    after whole samples, and for the impulse of the free response.  Two inputs of one state
-    recursion become one numerator because they are shifts of one signal: the FOH's
-    :math:`y_{k+1}` is :math:`z\,y_k` and the delayed ZOH's :math:`u_{k-m-1}` is :math:`z^{-1}u_{k-m}`.
+    :math:`x_{k+1} = \Phi x_k + \Gamma^{y}_0 y_k + \Gamma^{y}_1 y_{k+1}` for a signal ``y`` linear
+    between samples (the PV); :math:`x_{k+1} = \Phi x_k + \Gamma^{u}_0 u_{k-m} + \Gamma^{u}_1 u_{k-m-1}`
+    for the ZOH input delayed by :math:`(m + \varphi) h`; :math:`x_k = \Phi^k g` for the free
+    response (the impulse responses of :math:`p^q/\mathrm{poly}`).
     """
 
-    den: np.ndarray
-    foh: tuple
-    zoh: tuple
-    free: tuple
+    Phi: np.ndarray
+    foh0: np.ndarray
+    foh1: np.ndarray
+    zoh0: np.ndarray
+    zoh1: np.ndarray
+    g: np.ndarray
 
 
 def _discretise_many(polys, h: float, phi: float) -> list:
@@ -277,20 +272,35 @@ def _discretise_many(polys, h: float, phi: float) -> list:
     out = []
     for j, (n, g) in enumerate(shapes):
         E, early, late = exps[3 * j: 3 * j + 3]
-        Phi, gamma0, gamma1 = E[:n, :n], E[:n, n], E[:n, n + 1]
-        g1 = late[:n, :n] @ early[:n, n]          # weight of u[k-m-1]
-        g0 = late[:n, n]                          # weight of u[k-m]
-        den, (now, ahead, this, before, imp) = _transfer(Phi, [gamma0 - gamma1, gamma1, g0, g1, g])
-        # y_{k+1} = z y_k: the numerator of y_{k+1} (leading 0) moves one power up
-        foh = now.copy()
-        foh[:, :-1] += ahead[:, 1:]
-        # u_{k-m-1} = z^-1 u_{k-m}: its numerator moves one power down
-        zoh = np.zeros((n, n + 2))
-        zoh[:, :-1] = this
-        zoh[:, 1:] += before
-        out.append(_Discrete(den, foh, zoh, imp))
+        gamma0, gamma1 = E[:n, n], E[:n, n + 1]
+        out.append(_Discrete(Phi=E[:n, :n].copy(), foh0=gamma0 - gamma1, foh1=gamma1.copy(),
+                             zoh0=late[:n, n].copy(), zoh1=late[:n, :n] @ early[:n, n], g=g))
     return out
-# --------------------------------------------------------------------------- one dead time
+
+
+def _foh_drive(d: _Discrete, y: np.ndarray) -> np.ndarray:
+    """The :func:`_scan` drive ``(n, N)`` of ``y`` linear between samples: ``c_k`` is the input of
+    ``x_k`` (``c_0 = 0``: zero initial state)."""
+    c = np.zeros((d.g.size, y.size))
+    c[:, 1:] = d.foh0[:, None] * y[None, :-1] + d.foh1[:, None] * y[None, 1:]
+    return c
+
+
+def _zoh_drive(d: _Discrete, w: np.ndarray) -> np.ndarray:
+    """The :func:`_scan` drive ``(rows, n, N)`` of the whole-sample-shifted inputs ``w`` (rows) held
+    between samples and delayed by the fraction of ``d`` (``w`` before the record is zero)."""
+    c = np.zeros((w.shape[0], d.g.size, w.shape[1]))
+    c[:, :, 1] = d.zoh0[None, :] * w[:, :1]
+    c[:, :, 2:] = d.zoh0[None, :, None] * w[:, None, 1:-1] + d.zoh1[None, :, None] * w[:, None, :-2]
+    return c
+
+
+def _impulse_drive(d: _Discrete, n_samples: int) -> np.ndarray:
+    """The :func:`_scan` drive ``(n, N)`` whose states are the free response ``x_k = Phi^k g``."""
+    c = np.zeros((d.g.size, n_samples))
+    c[:, 0] = d.g
+    return c
+
 
 @dataclass(frozen=True)
 class _Run:
@@ -304,6 +314,7 @@ class _Run:
     converged: bool
     dead_time: float
     load: tuple                 # the load's steps (% CV), one per segment after the first
+    warm: tuple = ()            # (level, b0 and the load coefficients, initial state): a neighbour's start
 
 
 def _stable(poly: np.ndarray, length: float) -> bool:
@@ -355,15 +366,17 @@ _PV_CACHE_ENTRIES = 4
 class _Workspace:
     """The signals of one SRIVC search and what is reused between its runs.
 
-    ``inputs`` holds the CV's deviation, then each load segment's unit step (rows).  Kept: the
+    ``inputs`` holds the CV's deviation, then each load segment's unit step (rows; ``starts`` their
+    first samples).  Kept: the
     sampled filters per (polynomial, delay fraction), the inputs shifted by whole samples, and the
     PV filtered by a polynomial from a level (the first iteration of every run).  Everything kept
     is a pure function of its key, so the results are those of recomputing it.
     """
 
-    def __init__(self, u, pv, h, loads, free):
+    def __init__(self, u, pv, h, starts, free):
         self.u, self.pv, self.h, self.free = u, pv, float(h), bool(free)
-        self.inputs = np.vstack([u[None, :], loads])
+        self.starts = list(starts)
+        self.inputs = np.vstack([u[None, :], _load_inputs(u.size, self.starts)])
         self.step = np.ones(u.size)
         self.length = self.h * u.size
         self._discrete: dict = {}
@@ -390,43 +403,57 @@ class _Workspace:
             self._shifted[m] = w
         return self._shifted[m]
 
-    def pv_filtered(self, poly, level: float, d: _Discrete) -> np.ndarray:
-        r"""``p^i / poly(p)`` of ``PV - level`` interpolated linearly between samples, ``i = 0 .. n``
-        (rows; the n-th derivative is ``y - poly[1:] . x``); zero initial state."""
-        key = (poly.tobytes(), level)
-        if key in self._pv:
-            return self._pv[key]
-        y = self.pv - level
-        n = poly.size - 1
-        out = np.empty((n + 1, y.size))
-        for i in range(n):
-            out[i] = _lfilter(d.foh[i], d.den, y)
-        out[n] = y - poly[1:][::-1] @ out[:n]
-        if len(self._pv) >= _PV_CACHE_ENTRIES:
-            self._pv.pop(next(iter(self._pv)))
-        self._pv[key] = out
+    def basis(self, m: int) -> np.ndarray:
+        """The signals filtered for the inputs, delayed by ``m`` whole samples: the CV's deviation and,
+        with load segments, one unit step from the record's start (every segment's step is a shift
+        of it, and so is its filtered response: the filters are linear, time-invariant and start
+        at rest)."""
+        key = ("basis", m)
+        if key not in self._shifted:
+            self._shifted[key] = self.shifted(m)[:1] if not self.starts else np.vstack(
+                [self.shifted(m)[:1], _load_inputs(self.u.size, [min(m, self.u.size)])])
+        return self._shifted[key]
+
+    def expand(self, filtered: np.ndarray) -> np.ndarray:
+        """The filtered inputs (one row each: the CV, then every load segment) from the filtered
+        :meth:`basis` (the CV, the step from the start)."""
+        if not self.starts:
+            return filtered[:1]
+        out = np.zeros((1 + len(self.starts), filtered.shape[-1]))
+        out[0] = filtered[0]
+        for row, k in enumerate(self.starts, start=1):
+            out[row, k:] = filtered[1, :filtered.shape[-1] - k]
         return out
 
+    def filter_drive(self, poly, level: float, d: _Discrete, m: int) -> tuple:
+        r"""``(drive, finish)``: the :func:`_scan` drive of the prefilter ``1/poly`` (:class:`_Discrete`
+        ``d``) for ``PV - level`` linear between samples, the delayed inputs ``w`` and (``free``) the
+        free response; ``finish(states)`` gives ``(yf, uf, free)``: ``yf`` the states and n-th
+        derivative of the PV (``n + 1`` rows, the last ``y - poly[1:] . x``), ``uf`` one row per
+        input, ``free`` the free response's ``n`` rows (None without ``free``); zero initial state.
+        ``yf`` is kept per (polynomial, level): every run's first iteration starts from the same."""
+        key = (poly.tobytes(), level)
+        cached = self._pv.get(key)
+        w = self.basis(m)
+        n_in = w.shape[0]
+        parts = [_zoh_drive(d, w)]
+        y = self.pv - level
+        if cached is None:
+            parts.append(_foh_drive(d, y)[None])
+        if self.free:
+            parts.append(_impulse_drive(d, y.size)[None])
 
-def _zoh(d: _Discrete, w: np.ndarray, count: int) -> np.ndarray:
-    """``p^i / poly(p)`` (``i < count``) of the whole-sample-shifted inputs ``w`` (rows) held between
-    samples and delayed by the fraction of :class:`_Discrete` ``d``: shape (rows, count, N)."""
-    out = np.empty((w.shape[0], count, w.shape[1]))
-    for i in range(count):
-        out[:, i] = _lfilter(d.zoh[i], d.den, w)
-    return out
+        def finish(states):
+            yf = cached
+            if yf is None:
+                x = states[n_in]
+                yf = np.concatenate([x, (y - poly[1:][::-1] @ x)[None]])
+                if len(self._pv) >= _PV_CACHE_ENTRIES:
+                    self._pv.pop(next(iter(self._pv)))
+                self._pv[key] = yf
+            return yf, self.expand(states[:n_in, 0]), states[-1] if self.free else None
 
-
-def _free_responses(d: _Discrete, n_samples: int) -> np.ndarray:
-    r"""Impulse responses of :math:`p^q / \mathrm{poly}(p)`, ``q = 0 .. deg-1`` (rows), at the samples.
-
-    The companion state started at :math:`x(0) = g` (an impulse) is :math:`x(t) = e^{Ft} g`, and
-    its component ``q`` is the impulse response of :math:`p^q/\mathrm{poly}(p)`; sampled,
-    :math:`x_k = \Phi^k g`, run here as :math:`x_{k+1} = \Phi x_k + g\,\delta_k` shifted by one.
-    """
-    delta = np.zeros(n_samples + 1)
-    delta[0] = 1.0
-    return np.array([_lfilter(b, d.den, delta)[1:] for b in d.free])
+        return np.concatenate(parts), finish
 
 
 def _output_error_linear(ws: _Workspace, poly, dead_time) -> tuple:
@@ -435,38 +462,52 @@ def _output_error_linear(ws: _Workspace, poly, dead_time) -> tuple:
     state's free response, so least squares gives their output-error optimum."""
     m, phi = _split_delay(dead_time, ws.h)
     d, = ws.discrete([poly], phi)
-    basis = _zoh(d, ws.shifted(m), 1)[:, 0]
-    cols = [basis.T, np.ones((ws.u.size, 1))]
+    w = ws.basis(m)
+    parts = [_zoh_drive(d, w)] + ([_impulse_drive(d, ws.u.size)[None]] if ws.free else [])
+    states = _scan(d.Phi, np.concatenate(parts))
+    inputs = ws.expand(states[:w.shape[0], 0])
+    cols = [inputs.T, np.ones((ws.u.size, 1))]
     if ws.free:
-        cols.append(_free_responses(d, ws.u.size).T)
+        cols.append(states[-1].T)
     A = np.column_stack(cols)
     coef, *_ = np.linalg.lstsq(A, ws.pv, rcond=None)
     err = ws.pv - A @ coef
-    k = basis.shape[0]
+    k = inputs.shape[0]
     return float(coef[0]), coef[1:k].copy(), float(coef[k]), coef[k + 1:].copy(), float(np.mean(err * err))
 
 
-def _instrument(weights, w, ic, dd: _Discrete, order):
-    """The prefiltered noise-free model output, derivatives 0 .. order-1 (rows): ``p^i / A^2`` of the
-    model's input (exact ZOH; ``w`` the inputs shifted by whole samples, ``dd`` the filters of
-    ``A^2``) plus, with a free initial state, ``sum_q c_q p^(i+q) / A^2`` impulses."""
-    xf = _zoh(dd, (weights @ w)[None, :], order)[0]
-    if ic is not None and ic.size:
-        imp = _free_responses(dd, w.shape[1])
-        for i in range(order):
-            xf[i] = xf[i] + sum(c * imp[i + q] for q, c in enumerate(ic))
-    return xf
+def _instrument_drive(weights, w, ic, dd: _Discrete, order) -> tuple:
+    """``(drive, finish)``: the :func:`_scan` drive of the prefiltered noise-free model output, and
+    ``finish(states)`` giving its derivatives 0 .. order-1 (rows): ``p^i / A^2`` of the model's
+    input (exact ZOH; ``w`` the inputs shifted by whole samples, ``dd`` the filters of ``A^2``)
+    plus, with a free initial state, ``sum_q c_q p^(i+q) / A^2`` impulses."""
+    free = ic is not None and ic.size
+    parts = [_zoh_drive(dd, (weights @ w)[None, :])] + ([_impulse_drive(dd, w.shape[1])[None]] if free else [])
+
+    def finish(states):
+        xf = states[0, :order]
+        if free:
+            imp = states[1]
+            for i in range(order):
+                xf[i] = xf[i] + sum(c * imp[i + q] for q, c in enumerate(ic))
+        return xf
+
+    return np.concatenate(parts), finish
 
 
-def _iterate(ws: _Workspace, order, dead_time, poly0, max_iter) -> _Run:
+def _iterate(ws: _Workspace, order, dead_time, poly0, max_iter, warm=()) -> _Run:
     """SRIVC at one dead time from the prefilter polynomial ``poly0`` (see the module docstring) on
     the signals of ``ws`` (the CV and the load segments' unit steps as inputs; ``ws.free``: the
-    record may start in a transient, the initial state's free response is estimated)."""
+    record may start in a transient, the initial state's free response is estimated).  ``warm``:
+    a converged neighbour's ``_Run.warm``; the first iteration then uses the instrument of that
+    model instead of least squares."""
     m, phi = _split_delay(dead_time, ws.h)
     w = ws.shifted(m)
     poly = np.asarray(poly0, dtype=float)
     level = float(ws.pv[0])
     weights, ic = None, None                        # b0 and the load coefficients; the initial state's
+    if warm:
+        level, weights, ic = warm
     converged = False
     theta_old = None
     it = 0
@@ -476,17 +517,17 @@ def _iterate(ws: _Workspace, order, dead_time, poly0, max_iter) -> _Run:
             d, = ws.discrete([poly], phi)
         else:
             d, dd = ws.discrete([poly, np.polymul(poly, poly)], phi)
-        yf = ws.pv_filtered(poly, level, d)
-        uf = _zoh(d, w, 1)[:, 0]
-        tail = [uf, ws.step[None, :]] + ([_free_responses(d, ws.u.size)] if ws.free else [])
+        drive, finish = ws.filter_drive(poly, level, d, m)
+        yf, uf, free = finish(_scan(d.Phi, drive))
+        if weights is not None:
+            # the instrument: the model's own output prefiltered by 1/A (module docstring)
+            drive2, finish2 = _instrument_drive(weights, w, ic, dd, order)
+            xf = finish2(_scan(dd.Phi, drive2))
+        tail = [uf, ws.step[None, :]] + ([free] if ws.free else [])
         # the regressors, one per row: -y_f^(n-1) .. -y_f, the inputs' u_f, the level's step, the free response
         Phi = np.concatenate([-yf[order - 1::-1]] + tail)
-        if weights is None:
-            Z = Phi                                  # first pass: least squares (PV as instrument)
-        else:
-            # the instrument: the model's own output prefiltered by 1/A (module docstring)
-            xf = _instrument(weights, w, ic, dd, order)
-            Z = np.concatenate([-xf[order - 1::-1]] + tail)
+        # first pass: least squares (the PV as its own instrument)
+        Z = Phi if weights is None else np.concatenate([-xf[order - 1::-1]] + tail)
         theta = _solve(Z, Phi, yf[order])
         if not np.all(np.isfinite(theta)):
             break
@@ -506,8 +547,9 @@ def _iterate(ws: _Workspace, order, dead_time, poly0, max_iter) -> _Run:
         theta_old = core
     if not _stable(poly, ws.length) or weights is None:
         return _Run(poly, float("nan"), float("nan"), float("inf"), it, False, dead_time, ())
-    b0, load, level, _, mse = _output_error_linear(ws, poly, dead_time)
-    return _Run(poly, b0, level, mse, it, converged, dead_time, tuple((load / b0).tolist()) if b0 else ())
+    b0, load, level, initial, mse = _output_error_linear(ws, poly, dead_time)
+    return _Run(poly, b0, level, mse, it, converged, dead_time, tuple((load / b0).tolist()) if b0 else (),
+                (level, np.concatenate([[b0], load]), initial) if converged else ())
 
 
 # --------------------------------------------------------------------------- the result
@@ -663,7 +705,7 @@ def srivc_at_delay(log, dead_time: float, order: int = 2, *, load_segment: float
     _check_order(order)
     u, pv, h, u0 = _signals(log)
     starts = _segment_starts(log, load_segment)
-    ws = _Workspace(u, pv, h, _load_inputs(log.n, starts), _free(ic))
+    ws = _Workspace(u, pv, h, starts, _free(ic))
     run = _iterate(ws, order, float(dead_time), _start_poly(order, _start_lag(log)), max_iter)
     return replace(_result(run, order, u0, 1, float(dead_time), log, load_segment, starts), ic=ic)
 
@@ -740,13 +782,13 @@ def _srivc(log, order, dead_time_max, load_segment, max_iter, free=False) -> Sri
     top = MAX_DELAY_FRACTION * n * h if dead_time_max is None else float(dead_time_max)
     top = max(0.0, min(top, (n - 1) * h))
     starts = _segment_starts(log, load_segment)
-    ws = _Workspace(u, pv, h, _load_inputs(n, starts), free)
+    ws = _Workspace(u, pv, h, starts, free)
     start = _start_poly(order, _start_lag(log))
     runs: dict[float, _Run] = {}
 
-    def run_at(theta, poly0):
+    def run_at(theta, poly0, warm=()):
         if theta not in runs:
-            r = _iterate(ws, order, theta, poly0, max_iter)
+            r = _iterate(ws, order, theta, poly0, max_iter, warm)
             if not r.converged and not np.array_equal(poly0, start):
                 again = _iterate(ws, order, theta, start, max_iter)
                 r = again if again.mse < r.mse else r
@@ -808,7 +850,7 @@ def _refine_delay(run_at, runs: dict, grid, best: _Run, h: float) -> _Run:
         # the MSE, not from its last digits (a mirrored PV gives the same delays, as golden section did)
         u = origin + round((x + (d if abs(d) >= tol else math.copysign(tol, d)) - origin) / tol) * tol
         nearest = min((r for r in runs.values() if math.isfinite(r.mse)), key=lambda r: abs(r.dead_time - u))
-        fu_run = run_at(u, nearest.poly)
+        fu_run = run_at(u, nearest.poly, nearest.warm)
         fu = fu_run.mse
         if fu <= fx:
             if u >= x:
