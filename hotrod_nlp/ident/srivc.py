@@ -70,7 +70,12 @@ The dead time is real-valued.  An outer 1-D search runs SRIVC on a grid of
 :data:`DELAY_GRID_POINTS` dead times from 0 to the search's maximum (warm-starting each run from
 its neighbour's :math:`\hat A`), keeps the one of smallest simulated-output MSE and refines it
 by Brent's method (parabolic interpolation safeguarded by golden section; Brent 1973, ch. 5)
-between its grid neighbours, to :data:`DELAY_REFINE_TOLERANCE` samples.
+between its grid neighbours, to :data:`DELAY_REFINE_TOLERANCE` samples.  The grid stops early
+when the answer is already determined: a model that starts at rest is flat until its delayed
+inputs first move, so the spread of the PV over that prefix bounds its MSE from below, and the
+bound grows with the delay (:func:`_prefix_bound`); once the bound at the previous grid delay
+exceeds the best MSE so far, no longer delay can win (the Hot Rod: 5 grid runs instead of 25,
+the same result).  With ``ic="free"`` there is no such bound and every grid delay is run.
 
 Closed loop.  With a discrete-time controller the CV depends only on past noise, and with a dead
 time the instrument is uncorrelated with the current noise: SRIVC stays consistent in closed loop
@@ -122,6 +127,9 @@ START_LAG_SAMPLES = 5.0
 #: A prefilter whose polynomial has a root with real part >= -this / record length is unstable
 #: (the iteration has diverged).
 STABILITY_MARGIN = 1e-3
+# the grid stops when the prefix bound exceeds the best MSE by more than this (relative): round-off
+# of the two sums can never end it early
+_BOUND_MARGIN = 1e-9
 # Brent's golden-section step: the share (3 - sqrt 5)/2 of the longer side of the bracket
 _GOLDEN = (3.0 - math.sqrt(5.0)) / 2.0
 # _scan: a power of the state matrix with every entry below this adds only below round-off
@@ -516,7 +524,7 @@ def _iterate(ws: _Workspace, order, dead_time, poly0, max_iter, warm=()) -> _Run
         if weights is None:
             d, = ws.discrete([poly], phi)
         else:
-            d, dd = ws.discrete([poly, np.polymul(poly, poly)], phi)
+            d, dd = ws.discrete([poly, np.convolve(poly, poly)], phi)
         drive, finish = ws.filter_drive(poly, level, d, m)
         yf, uf, free = finish(_scan(d.Phi, drive))
         if weights is not None:
@@ -575,7 +583,8 @@ class SrivcResult:
     converged : bool
         The iteration at the chosen dead time converged (parameter change below TOLERANCE).
     delay_evaluations : int
-        SRIVC runs of the dead-time search.
+        SRIVC runs of the dead-time search (grid delays that provably cannot beat the best run are
+        not run: see the module docstring, "Dead time").
     delay_max : float
         Largest dead time searched.
     load_segment : float or None
@@ -797,7 +806,14 @@ def _srivc(log, order, dead_time_max, load_segment, max_iter, free=False) -> Sri
 
     grid = np.linspace(0.0, top, DELAY_GRID_POINTS) if top > 0 else np.array([0.0])
     poly = start
-    for theta in grid:
+    first = _first_response_sample(u, starts)
+    for j, theta in enumerate(grid):
+        if j and not free and _prefix_bound(pv, first, _split_delay(float(grid[j - 1]), h)[0]) > \
+                min(r.mse for r in runs.values()) * (1.0 + _BOUND_MARGIN):
+            # the grid's previous delay already cannot fit better than the best run (the model
+            # is flat over the prefix; see _prefix_bound), so neither can this or any longer one;
+            # the previous one was run, so the best run's two grid neighbours are known as before
+            break
         r = run_at(float(theta), poly)
         if np.isfinite(r.mse):
             poly = r.poly
@@ -806,6 +822,26 @@ def _srivc(log, order, dead_time_max, load_segment, max_iter, free=False) -> Sri
         best = _refine_delay(run_at, runs, grid, best, h)
     return replace(_result(best, order, u0, len(runs), top, log, load_segment, starts),
                    ic="free" if free else "steady")
+
+
+def _first_response_sample(u: np.ndarray, starts) -> int:
+    """The first sample at which an input of the model (the CV's deviation, a load segment's step)
+    is not zero (``u.size`` if none is)."""
+    moved = np.flatnonzero(u != 0.0)
+    first = int(moved[0]) if moved.size else u.size
+    return min([first] + list(starts))
+
+
+def _prefix_bound(pv: np.ndarray, first: int, m: int) -> float:
+    r"""A lower bound of the simulated MSE of *any* model with a dead time of at least ``m`` whole
+    samples that starts at rest (``ic="steady"``): its inputs are zero before sample ``first``, so
+    the delayed filter's state is exactly zero up to sample ``first + m`` and the model there is
+    its level alone; the error over those samples is at least their spread around their mean,
+    :math:`\mathrm{MSE} \ge rac{1}{N}\sum_{k \le \mathrm{first}+m} (\mathrm{PV}_k - \overline{\mathrm{PV}})^2`.
+    It grows with ``m``, so once it exceeds the best MSE found no longer delay can win.
+    """
+    prefix = pv[:min(pv.size, first + m + 1)]
+    return float(np.sum((prefix - prefix.mean()) ** 2)) / pv.size
 
 
 def _refine_delay(run_at, runs: dict, grid, best: _Run, h: float) -> _Run:
