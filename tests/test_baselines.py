@@ -108,7 +108,13 @@ def test_least_squares_recovers_noise_free_truth():
     assert fit.mse < 1e-12
 
 
+@pytest.mark.slow
 def test_nelder_mead_recovers_noise_free_truth():
+    """Slow (about 6 s of CPU: 1000 odeint simulations).  Covered by default: the Nelder-Mead + odeint baseline
+    converges on the same noise-free staircase in test_linear_hold_dead_time_is_half_a_sample_longer (its dead
+    time to 0.02 s), its odeint simulator is checked against the closed form in
+    test_odeint_simulator_agrees_with_analytic_for_zoh, and the recovery of every parameter from this data in
+    test_least_squares_recovers_noise_free_truth."""
     time, cv = _staircase()
     pv = analytic_staircase(time, cv, **TRUTH)
     fit = fit_nelder_mead_odeint(time, cv, pv, NEAR, hold="zoh", maxiter=1000, restarts=1)
