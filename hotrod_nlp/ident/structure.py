@@ -189,8 +189,20 @@ def _load_segment(options):
     return float(load) if isinstance(load, (int, float)) and not isinstance(load, bool) else None
 
 
-def _candidate(log, split, name, fit, options) -> StructureCandidate:
-    """Train ``name`` on ``log[:split]`` and score its free-run prediction on ``log[split:]``."""
+def _srivc_start(train, name, options, searches: dict) -> dict | None:
+    """SRIVC's start for ``name`` on the training part (as :func:`hotrod_nlp.ident.srivc.continuous_start`);
+    one SRIVC search per order serves every candidate of that order (SOPDT and SOPDT3 share the
+    second-order search), kept in ``searches``."""
+    order = srivc.SUPPORTED_MODELS[name]
+    if order not in searches:
+        searches[order] = srivc.srivc(train, order, load_segment=_load_segment(options),
+                                      ic="free" if options.get("ic") == "free" else "steady")
+    return srivc.start_values(searches[order], name)
+
+
+def _candidate(log, split, name, fit, options, searches: dict) -> StructureCandidate:
+    """Train ``name`` on ``log[:split]`` and score its free-run prediction on ``log[split:]``
+    (``searches``: the SRIVC searches of the training part so far, by order)."""
     model = MODELS[name]
     count = _estimated(model, options.get("ic", "steady"))
     train = log.slice(0, split)
@@ -198,8 +210,7 @@ def _candidate(log, split, name, fit, options) -> StructureCandidate:
     try:
         if "start" not in options and name in srivc.SUPPORTED_MODELS:
             # SRIVC on the training part: its output-error optimum starts the fit next to its own
-            start = srivc.continuous_start(train, model, load_segment=_load_segment(options),
-                                           ic="free" if options.get("ic") == "free" else "steady")
+            start = _srivc_start(train, name, options, searches)
             if start is not None:
                 options = dict(options, start=start)
         if with_load:
@@ -295,11 +306,11 @@ def select_structure(log, models=DEFAULT_CANDIDATES, *, fit=shooting.fit, holdou
         raise FitError(f"{getattr(log, 'source', None) or 'log'}: the first {1 - holdout:.0%} of the record holds "
                        "no CV move, so no structure can be trained on it (fix: a record with CV moves early on, "
                        "or choose the model with --model)")
-    candidates = []
+    candidates, searches = [], {}
     for name in known:
         if progress:
             progress(f"structure: fitting {name} on the first {split} of {n} samples")
-        candidates.append(_candidate(log, split, name, fit, options))
+        candidates.append(_candidate(log, split, name, fit, options, searches))
     ok = [c for c in candidates if c.success]
     if not ok:
         raise FitError("no candidate structure could be fitted: "
