@@ -422,3 +422,30 @@ def test_without_a_compiler_the_python_loop_runs(monkeypatch):
     after = setpoint_step(compile_plant(SOPDT, HOTROD), pid, 250.0, start_pv=114.0)
     assert (after.iae.hex(), after.overshoot_pct.hex()) == (before.iae.hex(), before.overshoot_pct.hex())
     assert after.pv.tobytes() == before.pv.tobytes()
+
+
+@pytest.mark.parametrize("kw", [dict(), dict(pv_quantum=1.0, setpoint_weight=0.8),
+                                dict(anti_windup="back_calculation", derivative_filter=3.0, pv_quantum=0.5),
+                                dict(anti_windup="none", update=7.3)])
+def test_native_rk4_loop_is_the_python_loop_bit_for_bit(kw, monkeypatch):
+    """The RK4 path's update compiled to C by CasADi's code generator (tuning.native.compile_update, used
+    once a plant has run closed_loop.NATIVE_AFTER_RUNS times; here from the first run): every array
+    identical to the Python loop's (the reference, ``compiled=False``) to the last bit, on a nonlinear and
+    on a time-dependent model, over a saturating setpoint step and a load step."""
+    from hotrod_nlp.tuning import closed_loop, native
+    from hotrod_nlp.tuning.closed_loop import _run_loop
+    if not native.native_available():
+        pytest.skip("no C compiler here: the virtual machine runs (tested bit for bit above)")
+    monkeypatch.setattr(closed_loop, "NATIVE_AFTER_RUNS", 0)
+    for model, params in ((LOSSY, {**HOTROD, "loss": 1e-3}), (DRIFT, {**HOTROD, "rate": 0.02})):
+        plant_nl = compile_plant(model, params)
+        pid = _worksheet_pid(**kw)
+        time = np.arange(int(round(500 / pid.update)) + 1) * pid.update
+        sp = np.full(time.size, 250.0)
+        loads = np.where(time >= 250.0, -10.0, 0.0)
+        ref = _run_loop(plant_nl, pid, "rk4", 10, 114.0, time, sp, loads, compiled=False)
+        fast = _run_loop(plant_nl, pid, "rk4", 10, 114.0, time, sp, loads)
+        assert any(k[0] == "native" and v is not None for k, v in plant_nl._cache.items() if isinstance(k, tuple))
+        assert np.max(ref[2]) == 100.0                       # the run saturates
+        for a, b in zip(ref, fast):
+            assert a.shape == b.shape and a.tobytes() == b.tobytes()

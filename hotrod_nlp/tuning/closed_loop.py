@@ -742,6 +742,12 @@ def _run_compiled_loop(plant: Plant, g: dict, substeps: int, T: float, m: int, x
     chunks = -(-n // LOOP_CHUNK)
     # the last chunk is padded with the last update's inputs; its extra updates are dropped
     pad = chunks * LOOP_CHUNK - n
+    native_update = _native_update(plant, T, substeps, g, quantized)
+    if native_update is not None:
+        # the same function compiled to C (tuning.native), bit for bit, over the whole horizon at once
+        done = native.rk4_loop(native_update, state0, np.vstack([sp, loads, time]), numbers[:, 0])
+        if done is not None:
+            return done
     inputs = np.vstack([np.concatenate([a, np.full(pad, a[-1])]) for a in (sp, loads, time)])
     state, out = state0, []
     for c in range(chunks):
@@ -750,6 +756,27 @@ def _run_compiled_loop(plant: Plant, g: dict, substeps: int, T: float, m: int, x
         out.append(np.asarray(o, dtype=float))
     out = np.hstack(out)[:, :n]
     return out[0].copy(), out[1].copy(), out[2].copy(), out[3].copy()
+
+
+#: The RK4 path compiles a plant's update to C (tuning.native) once the virtual machine has run it this many
+#: times: compiling costs 0.2-0.8 s of ``cc`` and saves ~12 ms per 1400-update run (measured on the Hot Rod
+#: with a quadratic loss), so a model the tuning runs only a few times stays in the virtual machine.
+NATIVE_AFTER_RUNS = 24
+
+
+def _native_update(plant: Plant, update: float, substeps: int, g: dict, quantized: bool):
+    """The plant's update compiled to C (:func:`hotrod_nlp.tuning.native.compile_update`) once it has run
+    :data:`NATIVE_AFTER_RUNS` times in the virtual machine, else None (counting this run)."""
+    base_key = ("loop_update", update, substeps, g["conditional"], g["back"] != 0.0, quantized)
+    key = ("native", base_key)
+    if key in plant._cache:
+        return plant._cache[key]
+    runs = plant._cache.get(("vm_runs", base_key), 0) + 1
+    plant._cache[("vm_runs", base_key)] = runs
+    if runs <= NATIVE_AFTER_RUNS:
+        return None
+    plant._cache[key] = native.compile_update(plant._cache[base_key])   # None stays None: never retried
+    return plant._cache[key]
 
 
 def _loop_metrics(time, pv, sp, v_out, pid: PID, *, start_pv: float, setpoint: float, setpoint_time: float,

@@ -18,6 +18,19 @@ Where the Python loop raises (a PV that is not finite under PV rounding: ``round
 infinity), the C function returns the update at which it stopped and the caller runs the Python
 loop, which raises as before.
 
+The RK4 path's loop (:func:`~hotrod_nlp.tuning.closed_loop._run_compiled_loop`, any model) is one
+CasADi function per update, ``pid_plant_update``, which CasADi's virtual machine evaluates 256
+updates per call.  :func:`compile_update` generates that very function's C code with CasADi's code
+generator (the same expression graph, its constants printed to 17 digits, ``fmin``/``fmax``/``floor``/
+``fmod`` from the C library as the virtual machine uses them) and compiles it, with a loop over the
+updates, under the same flags; :func:`rk4_loop` runs it.  Measured on the Hot Rod's SOPDT with a
+quadratic loss (1401 updates, 10 RK4 sub-steps): 13.5 ms in the virtual machine, 1.1 ms compiled,
+the four arrays identical bit for bit.  Its constants are the plant's parameters, so each plant
+compiles its own (0.2-0.8 s of ``cc``): the closed loop compiles a plant's update only after it has
+run :data:`~hotrod_nlp.tuning.closed_loop.NATIVE_AFTER_RUNS` times in the virtual machine, and the
+library is cached on disk like the exact loop's, by a hash of its source (the same fit in another
+process finds it).
+
 Fallback: without a C compiler (``cc`` on the ``PATH``, or ``$CC``), when compiling fails, or with
 ``HOTROD_NO_NATIVE=1`` in the environment, :func:`exact_loop` is None and the Python loop runs.
 The shared library is cached in ``$HOTROD_CACHE`` (default ``$XDG_CACHE_HOME/hotrod_nlp``, else
@@ -39,9 +52,11 @@ import sys
 import tempfile
 from pathlib import Path
 
+import casadi as ca
 import numpy as np
 
-__all__ = ["exact_loop", "native_available", "NATIVE_STATES", "C_FLAGS"]
+__all__ = ["exact_loop", "native_available", "compile_update", "rk4_loop", "CompiledUpdate", "NATIVE_STATES",
+           "C_FLAGS"]
 
 #: State counts the C loop serves: the ones whose Python sums it reproduces exactly (FOPDT, the SOPDT
 #: family and the integrating model, SOPDT3); other plants run the Python loop.
@@ -146,15 +161,15 @@ def _compiler() -> str | None:
     return shutil.which(cc)
 
 
-def _build(cc: str, folder: Path, name: str) -> Path | None:
-    """Compile the source into ``folder/name`` (temporary name, then an atomic rename); None on failure."""
+def _build(cc: str, folder: Path, name: str, source: str) -> Path | None:
+    """Compile ``source`` into ``folder/name`` (temporary name, then an atomic rename); None on failure."""
     folder.mkdir(parents=True, exist_ok=True)
     target = folder / name
     if target.is_file():
         return target
     with tempfile.TemporaryDirectory(dir=folder) as work:
         src = Path(work) / "loop.c"
-        src.write_text(_SOURCE, encoding="utf-8")
+        src.write_text(source, encoding="utf-8")
         out = Path(work) / name
         try:
             done = subprocess.run([cc, *C_FLAGS, "-o", str(out), str(src), "-lm"], capture_output=True,
@@ -167,20 +182,20 @@ def _build(cc: str, folder: Path, name: str) -> Path | None:
     return target
 
 
-def _load():
-    """The compiled ``hotrod_exact_loop``, or None (module docstring: fallback)."""
+def _library(stem: str, source: str, symbol: str):
+    """``symbol`` of ``source`` compiled to a cached shared library, or None (module docstring: fallback)."""
     if os.environ.get("HOTROD_NO_NATIVE") == "1":
         return None
     cc = _compiler()
     if cc is None:
         return None
-    tag = hashlib.sha256("\0".join([_SOURCE, *C_FLAGS, cc, platform.machine(), platform.system(),
+    tag = hashlib.sha256("\0".join([source, *C_FLAGS, cc, platform.machine(), platform.system(),
                                     sys.implementation.cache_tag or ""]).encode()).hexdigest()[:16]
-    name = f"closed_loop_{tag}.so"
+    name = f"{stem}_{tag}.so"
     path = None
     for folder in (_cache_dir(), Path(tempfile.gettempdir()) / f"hotrod_nlp_{os.getpid()}"):
         try:
-            path = _build(cc, folder, name)
+            path = _build(cc, folder, name, source)
         except OSError:
             path = None
         if path is not None:
@@ -188,8 +203,15 @@ def _load():
     if path is None:
         return None
     try:
-        func = ctypes.CDLL(str(path)).hotrod_exact_loop
+        return getattr(ctypes.CDLL(str(path)), symbol)
     except (OSError, AttributeError):
+        return None
+
+
+def _load():
+    """The compiled ``hotrod_exact_loop``, or None (module docstring: fallback)."""
+    func = _library("closed_loop", _SOURCE, "hotrod_exact_loop")
+    if func is None:
         return None
     func.argtypes = _ARGTYPES
     func.restype = ctypes.c_long
@@ -247,3 +269,76 @@ def exact_loop(linear_step, c_out, y0: float, x0, u0: float, m: int, numbers: di
     if stopped != -1:
         return None
     return out[0].copy(), out[1].copy(), out[2].copy(), out[3].copy()
+
+
+# ----------------------------------------------------------------------------------------- the RK4 loop
+
+#: The loop over the updates, appended to CasADi's generated ``pid_plant_update``: the state out of one
+#: update is the state into the next, as the virtual machine's ``mapaccum`` chains them.
+_RK4_DRIVER = r"""
+long hotrod_rk4_loop(long n, long ns, const casadi_real *state0, const casadi_real *inputs,
+                     const casadi_real *numbers, casadi_real *out, casadi_real *st, casadi_real *st2,
+                     casadi_real *w, casadi_int *iw) {
+    const casadi_real *arg[3];
+    casadi_real *res[2];
+    for (long i = 0; i < ns; i++) st[i] = state0[i];
+    for (long k = 0; k < n; k++) {
+        arg[0] = st; arg[1] = inputs + 3 * k; arg[2] = numbers;
+        res[0] = st2; res[1] = out + 4 * k;
+        if (pid_plant_update(arg, res, iw, w, 0)) return k;
+        casadi_real *tmp = st; st = st2; st2 = tmp;
+    }
+    return -1;
+}
+"""
+
+_RK4_ARGTYPES = [ctypes.c_long, ctypes.c_long, _D, _D, _D, _D, _D, _D, _D, ctypes.c_void_p]
+
+
+class CompiledUpdate:
+    """``pid_plant_update`` compiled (:func:`compile_update`): the C function and its work sizes."""
+
+    def __init__(self, func, n_state: int, n_out: int, sz_w: int, sz_iw: int):
+        self.func, self.n_state, self.n_out, self.sz_w, self.sz_iw = func, n_state, n_out, sz_w, sz_iw
+
+
+def compile_update(function) -> CompiledUpdate | None:
+    """The closed loop's one-update :class:`casadi.Function` (``pid_plant_update``: ``(state, inputs[3],
+    numbers) -> (state+, outputs[4])``) as C, compiled with the loop over the updates; None without a
+    compiler or when generating or compiling fails."""
+    if function.name() != "pid_plant_update" or function.size1_in(1) != 3 or function.size1_out(1) != 4:
+        return None
+    try:
+        gen = ca.CodeGenerator("hotrod_rk4", {"with_header": False, "casadi_real": "double",
+                                             "casadi_int": "long long"})
+        gen.add(function)
+        source = gen.dump() + _RK4_DRIVER
+    except RuntimeError:
+        return None
+    func = _library("closed_loop_rk4", source, "hotrod_rk4_loop")
+    if func is None:
+        return None
+    func.argtypes = _RK4_ARGTYPES
+    func.restype = ctypes.c_long
+    return CompiledUpdate(func, function.size1_in(0), function.size1_out(1), function.sz_w(), function.sz_iw())
+
+
+def rk4_loop(compiled: CompiledUpdate, state0: np.ndarray, inputs: np.ndarray, numbers: np.ndarray):
+    """The four output rows ``(pv, pv_measured, cv, cv_unclamped)`` of ``inputs.shape[1]`` updates from
+    ``state0`` (``inputs``: rows SP, load, t; ``numbers``: the PID's number vector), or None when the
+    generated function reported an error (the caller then runs the virtual machine)."""
+    n = inputs.shape[1]
+    state0 = np.ascontiguousarray(state0, dtype=float)
+    if state0.size != compiled.n_state:
+        return None
+    columns = np.ascontiguousarray(np.asarray(inputs, dtype=float).T)     # update k's (SP, load, t) together
+    numbers = np.ascontiguousarray(numbers, dtype=float)
+    out = np.empty((n, compiled.n_out))
+    st, st2 = np.empty(compiled.n_state), np.empty(compiled.n_state)
+    w = np.empty(max(compiled.sz_w, 1))
+    iw = np.zeros(max(compiled.sz_iw, 1), dtype=np.int64)
+    stopped = compiled.func(n, compiled.n_state, _ptr(state0), _ptr(columns), _ptr(numbers), _ptr(out), _ptr(st),
+                            _ptr(st2), _ptr(w), iw.ctypes.data)
+    if stopped != -1:
+        return None
+    return tuple(np.ascontiguousarray(out[:, i]) for i in range(4))
