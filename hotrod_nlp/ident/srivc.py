@@ -130,6 +130,9 @@ STABILITY_MARGIN = 1e-3
 # the grid stops when the prefix bound exceeds the best MSE by more than this (relative): round-off
 # of the two sums can never end it early
 _BOUND_MARGIN = 1e-9
+# Brent's refinement stops after this many steps whatever the bracket (it needs about 6 on the
+# Hot Rod and the generated problems; golden section alone would need 22 from a grid bracket)
+_BRENT_MAX_STEPS = 60
 # Brent's golden-section step: the share (3 - sqrt 5)/2 of the longer side of the bracket
 _GOLDEN = (3.0 - math.sqrt(5.0)) / 2.0
 # _scan: once every entry of a power Phi^d of the state matrix is below this, the terms older than
@@ -372,6 +375,9 @@ def _split_delay(dead_time: float, h: float) -> tuple[int, float]:
 #: Filtered PV signals kept per workspace (the first iteration of every run at a dead time starts
 #: from a shared polynomial and level, so its PV filter is reused; each entry is (n+1) x N floats).
 _PV_CACHE_ENTRIES = 4
+#: Shifted inputs kept per workspace (the iterations of one run share one shift; each entry is
+#: (1 + load segments) x N floats, so a long record with loads keeps only a few).
+_SHIFT_CACHE_ENTRIES = 4
 
 
 class _Workspace:
@@ -392,6 +398,7 @@ class _Workspace:
         self.length = self.h * u.size
         self._discrete: dict = {}
         self._shifted: dict = {}
+        self._basis: dict = {}
         self._pv: dict = {}
 
     def discrete(self, polys, phi: float) -> list:
@@ -411,19 +418,25 @@ class _Workspace:
             w = np.zeros_like(self.inputs)
             if m < n_samples:
                 w[:, m:] = self.inputs[:, : n_samples - m]
-            self._shifted[m] = w
+            self._keep(self._shifted, m, w)
         return self._shifted[m]
+
+    @staticmethod
+    def _keep(cache: dict, key, value, entries: int = _SHIFT_CACHE_ENTRIES) -> None:
+        """Store ``value`` in ``cache``, dropping the oldest entry beyond ``entries``."""
+        if len(cache) >= entries:
+            cache.pop(next(iter(cache)))
+        cache[key] = value
 
     def basis(self, m: int) -> np.ndarray:
         """The signals filtered for the inputs, delayed by ``m`` whole samples: the CV's deviation and,
         with load segments, one unit step from the record's start (every segment's step is a shift
         of it, and so is its filtered response: the filters are linear, time-invariant and start
         at rest)."""
-        key = ("basis", m)
-        if key not in self._shifted:
-            self._shifted[key] = self.shifted(m)[:1] if not self.starts else np.vstack(
-                [self.shifted(m)[:1], _load_inputs(self.u.size, [min(m, self.u.size)])])
-        return self._shifted[key]
+        if m not in self._basis:
+            self._keep(self._basis, m, self.shifted(m)[:1] if not self.starts else np.vstack(
+                [self.shifted(m)[:1], _load_inputs(self.u.size, [min(m, self.u.size)])]))
+        return self._basis[m]
 
     def expand(self, filtered: np.ndarray) -> np.ndarray:
         """The filtered inputs (one row each: the CV, then every load segment) from the filtered
@@ -459,9 +472,7 @@ class _Workspace:
             if yf is None:
                 x = states[n_in]
                 yf = np.concatenate([x, (y - poly[1:][::-1] @ x)[None]])
-                if len(self._pv) >= _PV_CACHE_ENTRIES:
-                    self._pv.pop(next(iter(self._pv)))
-                self._pv[key] = yf
+                self._keep(self._pv, key, yf, _PV_CACHE_ENTRIES)
             return yf, self.expand(states[:n_in, 0]), states[-1] if self.free else None
 
         return np.concatenate(parts), finish
@@ -867,7 +878,9 @@ def _refine_delay(run_at, runs: dict, grid, best: _Run, h: float) -> _Run:
     w, fw = (known[0].dead_time, known[0].mse) if known else (x, fx)
     v, fv = (known[1].dead_time, known[1].mse) if len(known) > 1 else (w, fw)
     step = prev = b - a                               # the last two steps (a parabola must shrink them)
-    while abs(x - 0.5 * (a + b)) > 2.0 * tol - 0.5 * (b - a):
+    for _ in range(_BRENT_MAX_STEPS):
+        if abs(x - 0.5 * (a + b)) <= 2.0 * tol - 0.5 * (b - a):
+            break
         middle = 0.5 * (a + b)
         d = None
         if len({x, w, v}) == 3:
