@@ -188,9 +188,11 @@ def test_summary_ranks_by_attention(serial):
 
 def test_the_nlp_is_built_once_per_process(serial):
     result, _, _ = serial
-    # the three fitted loops have 1500 samples each: one SOPDT NLP serves them all in this process
-    # (0 builds if an earlier test in this process already built that shape)
-    assert sum(d["nlp_built"] for d in result.results) <= 1
+    # the three fitted loops have 1500 samples each: one SOPDT NLP per node spacing (docs/fit.md: the
+    # spacing follows each loop's lags) serves them all in this process (0 builds if an earlier test in
+    # this process already built that shape)
+    shapes = {_by_id(result)[i]["fit"]["transcription"]["node_spacing"] for i in GOOD}
+    assert sum(d["nlp_built"] for d in result.results) <= len(shapes)
     assert all(_by_id(result)[i]["log"]["n"] == 1500 for i in GOOD)
 
 
@@ -206,10 +208,13 @@ def test_local_cluster_gives_the_serial_results(serial, plant_dir, tmp_path):
     docs = _by_id(result)
     for loop_id in ALL:
         _assert_same_loop(ref[loop_id], docs[loop_id])
-    # the loops ran in worker processes, one NLP build per worker at most (cached per model and length)
+    # the loops ran in worker processes, one NLP build per worker and NLP shape at most (cached per
+    # model, length and node spacing; docs/fit.md)
     workers = {docs[i]["worker"] for i in GOOD}
     assert all(int(w.rsplit(":", 1)[1]) != os.getpid() for w in workers)
-    assert sum(d["nlp_built"] for d in result.results) <= len(workers) <= 2
+    shapes = {docs[i]["fit"]["transcription"]["node_spacing"] for i in GOOD}
+    assert len(workers) <= 2
+    assert sum(d["nlp_built"] for d in result.results) <= len(workers) * len(shapes)
     assert [r["loop_id"] for r in result.ranking] == [r["loop_id"] for r in reference.ranking]
 
 

@@ -178,8 +178,8 @@ def test_options_fit_the_hot_rod(hotrod_log, hold, ic):
     assert 17.0 < r.params["dead_time"] < 24.0
 
 
-def test_failed_solve_is_reported_as_failed(hotrod_log):
-    shooting.get_problem(SOPDT, hotrod_log.n)
+def test_failed_solve_is_reported_as_failed(hotrod_log, hotrod_fit):
+    shooting.problem_cache.get(hotrod_fit.problem_key)
     built = shooting.cached_problems()
     r = shooting.fit(hotrod_log, max_iter=2)
     assert shooting.cached_problems() == built  # another iteration limit re-uses the NLP (new solvers only)
@@ -190,11 +190,12 @@ def test_failed_solve_is_reported_as_failed(hotrod_log):
 
 
 def test_nlp_built_once_and_resolved_with_new_data(hotrod_log, hotrod_fit):
-    prob = shooting.get_problem(SOPDT, hotrod_log.n)
+    prob = hotrod_fit.problem
+    built = shooting.cached_problems()
     weights = np.ones(hotrod_log.n)
     weights[hotrod_log.n // 2:] = 0.0
     half = shooting.fit(hotrod_log, weights=weights)
-    assert shooting.get_problem(SOPDT, hotrod_log.n) is prob  # the same NLP object, not rebuilt
+    assert half.problem is prob and shooting.cached_problems() == built  # the same NLP object, not rebuilt
     assert half.success
     # MSE is over the fitted (weight > 0) samples only
     fitted = half.residuals[: hotrod_log.n // 2]
@@ -207,8 +208,14 @@ def test_result_names_its_nlp_by_key(hotrod_log, hotrod_fit):
     # the result holds no live NLP, only the key to find it again in the cache
     assert not any(isinstance(getattr(hotrod_fit, f.name), shooting.ShootingProblem)
                    for f in dataclasses.fields(hotrod_fit))
-    assert hotrod_fit.problem_key == shooting.ProblemKey(SOPDT, hotrod_log.n, "zoh", "steady", 1)
-    assert hotrod_fit.problem is shooting.get_problem(SOPDT, hotrod_log.n)
+    key = hotrod_fit.problem_key
+    assert key == shooting.ProblemKey(SOPDT, hotrod_log.n, "zoh", "steady", 1, node_spacing=key.node_spacing,
+                                      delay_window=shooting.DELAY_WINDOW)
+    # the node-spacing rule (docs/fit.md): the largest power of two within half the shortest lag, at
+    # most MAX_NODE_SPACING -- the Hot Rod's sensor lag of ~41 s at 1 s gives 16 (exactly)
+    assert key.node_spacing == 16
+    assert hotrod_fit.problem is shooting.get_problem(SOPDT, hotrod_log.n, node_spacing=16,
+                                                      delay_window=shooting.DELAY_WINDOW)
 
 
 def test_problem_cache_is_bounded_and_clearable():

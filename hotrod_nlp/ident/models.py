@@ -136,6 +136,12 @@ class Model:
         The model has an integrator (no steady state unless the CV is at its balance): the
         steady start is the steady drift at the first CV, every state moving at the rate of the
         last one, and the last state (the PV level) is estimated.  False for the lag models.
+    continuous_delay : bool
+        The response is smooth in the input (linear lags, no switch): one IPOPT solve may move
+        the dead time across whole samples (``fit(delay_window=...)``, docs/fit.md, "One NLP over
+        the delay").  False (a window of one sample, and the integer search) for a model with a
+        switch (a deadband, a stick-slip valve), where a window let IPOPT settle in a worse local
+        optimum (measured: backlash width 11.2 vs 7.44 at the truth 7.39).
     """
 
     name: str
@@ -148,6 +154,7 @@ class Model:
     lag_names: tuple[str, ...] = field(default=())
     pv_affine: bool = False
     integrating: bool = False
+    continuous_delay: bool = False
 
     def __post_init__(self):
         if self.pv_affine:
@@ -247,6 +254,7 @@ FOPDT = Model(
     description="first order plus dead time",
     lag_names=("tau1",),
     pv_affine=True,
+    continuous_delay=True,
 )
 
 SOPDT = Model(
@@ -258,6 +266,7 @@ SOPDT = Model(
     description="second order plus dead time (heater lag, sensor lag)",
     lag_names=("tau1", "tau2"),
     pv_affine=True,
+    continuous_delay=True,
 )
 
 SOPDT3 = Model(
@@ -275,6 +284,7 @@ SOPDT3 = Model(
     description="third order plus dead time (heater, sensor and thermowell lags)",
     lag_names=("tau1", "tau2", "tau3"),
     pv_affine=True,
+    continuous_delay=True,
 )
 
 def integrating_rhs(x, u, p, t):
@@ -299,6 +309,7 @@ INTEGRATING = Model(
     lag_names=("tau1",),
     pv_affine=True,
     integrating=True,
+    continuous_delay=True,
 )
 
 #: The models of ``hotrod fit --model``, by name.

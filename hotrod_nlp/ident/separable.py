@@ -49,11 +49,16 @@ class Element:
         a row must not repeat a position.
     data_index : ndarray of int, shape (instances, nd)
         Positions of ``d`` in the global NLP parameter vector.
+    residual : casadi.Function, optional
+        For an objective element that is a sum of squares, ``(z, d) -> e`` with
+        ``function = e'e``: its Gauss-Newton Hessian :math:`2 J_e^\top J_e` needs only
+        first derivatives (``SeparableNLP(hessian="gauss-newton")``).
     """
 
     function: ca.Function
     var_index: np.ndarray
     data_index: np.ndarray
+    residual: ca.Function | None = None
 
     @property
     def instances(self) -> int:
@@ -87,15 +92,23 @@ class SeparableNLP:
     constraints : list of Element
         Elements whose values are stacked (element by element, instance by
         instance) into ``g``.
+    hessian : {"exact", "gauss-newton"}
+        The Hessian IPOPT is given: the exact Hessian of the Lagrangian, or the generalised
+        Gauss-Newton matrix :math:`2 \sum_e E_e^\top J_e^\top J_e E_e` of the objective's residual
+        elements, without the constraints' curvature (Bock 1983; positive semidefinite, and
+        exact at a zero-residual optimum).
     """
 
-    def __init__(self, n_var: int, n_par: int, objective: list, constraints: list):
+    def __init__(self, n_var: int, n_par: int, objective: list, constraints: list, hessian: str = "exact"):
+        if hessian not in ("exact", "gauss-newton"):
+            raise ValueError(f"unknown Hessian {hessian!r}")
+        self.hessian = hessian
         self.n_var, self.n_par = n_var, n_par
         self.w = ca.MX.sym("w", n_var)
         self.P = ca.MX.sym("P", n_par)
         self.objective, self.constraints = objective, constraints
         self.n_g = sum(e.instances * e.size_out for e in constraints)
-        self.f = sum((ca.sum2(self._values(e)) for e in objective), ca.MX(0))
+        self.f = sum((ca.sum2(self.values(e)) for e in objective), ca.MX(0))
         self.g, jac = self.stack_and_jacobian(constraints, self.n_g)
         lam_f = ca.MX.sym("lam_f")
         lam_g = ca.MX.sym("lam_g", self.n_g)
@@ -104,7 +117,8 @@ class SeparableNLP:
         self.hess_lag = ca.Function("sep_hess_lag", [self.w, self.P, lam_f, lam_g], [hess],
                                     ["x", "p", "lam_f", "lam_g"], ["triu_hess_gamma_x_x"])
 
-    def _values(self, e: Element) -> ca.MX:
+    def values(self, e: Element) -> ca.MX:
+        """The element's values at every instance, one column per instance (MX in ``w`` and ``P``)."""
         return e.function.map(e.instances)(_gather(self.w, e.var_index), _gather(self.P, e.data_index))
 
     def stack_and_jacobian(self, elements, n_rows):
@@ -137,14 +151,21 @@ class SeparableNLP:
     def _hessian(self, lam_f, lam_g):
         blocks, rows, cols, positions = [], [], [], []
         pos0 = lam_row = 0
-        for kind, elements in (("f", self.objective), ("g", self.constraints)):
+        gauss_newton = self.hessian == "gauss-newton"
+        for kind, elements in (("f", self.objective), ("g", [] if gauss_newton else self.constraints)):
             for e in elements:
                 m, nz, k = e.size_out, e.size_var, e.instances
                 zs = ca.SX.sym("z", nz)
                 ds = ca.SX.sym("d", e.function.size1_in(1))
                 ls = ca.SX.sym("lam", m)
-                hess_fn = ca.Function("element_hess", [zs, ds, ls],
-                                      [ca.densify(ca.hessian(ca.dot(ls, e.function(zs, ds)), zs)[0])])
+                if gauss_newton and e.residual is not None:
+                    jac = ca.jacobian(e.residual(zs, ds), zs)
+                    block = 2 * ls[0] * ca.mtimes(jac.T, jac)
+                elif gauss_newton:
+                    block = ca.SX(nz, nz)   # no residual form: a linear term (the load penalty)
+                else:
+                    block = ca.hessian(ca.dot(ls, e.function(zs, ds)), zs)[0]
+                hess_fn = ca.Function("element_hess", [zs, ds, ls], [ca.densify(block)])
                 if kind == "f":
                     lam = ca.repmat(lam_f, 1, k)
                 else:

@@ -100,6 +100,10 @@ __all__ = [
     "PvMap",
     "PV_SPREAD_LIMITS",
     "PV_OFFSET_RATIO_LIMIT",
+    "node_spacing_for",
+    "NODES_PER_LAG",
+    "MAX_NODE_SPACING",
+    "DELAY_WINDOW",
 ]
 
 
@@ -146,11 +150,21 @@ IC_CHOICES = INITIAL_CONDITIONS + ("auto",)
 #: bit (the Hot Rod: spread 132 degF, mean 2.4 spreads).
 PV_SPREAD_LIMITS = (1e-3, 1e6)
 PV_OFFSET_RATIO_LIMIT = 1e2
+#: Shooting nodes per shortest lag (:func:`node_spacing_for`): an interval spans at most half the
+#: fastest time constant, so a node's state still steers the response it starts (the reason for
+#: multiple shooting: a poor start cannot blow up over one interval).
+NODES_PER_LAG = 2.0
+#: Most samples per shooting interval: past it the NLP is small already, and each interval's
+#: element (its steps unrolled, differentiated twice) only grows.
+MAX_NODE_SPACING = 32
+#: Whole samples the dead time spans within one solve (``fit(delay_window=...)``): the start's dead
+#: time is usually within a few samples of the optimum (docs/fit.md, "One NLP over the delay").
+DELAY_WINDOW = 8
 
 
-def _start_fraction(phi):
-    """A start of the dead-time fraction, kept :data:`FRACTION_START_MARGIN` inside [0, 1]."""
-    return min(max(phi, FRACTION_START_MARGIN), 1 - FRACTION_START_MARGIN)
+def _start_fraction(phi, window: int = 1):
+    """A start of the dead-time fraction, kept :data:`FRACTION_START_MARGIN` inside [0, window]."""
+    return min(max(phi, FRACTION_START_MARGIN), window - FRACTION_START_MARGIN)
 
 
 @dataclass(frozen=True)
@@ -389,6 +403,10 @@ class FitResult:
             "correlation": {"params": list(self.estimated), "matrix": self.correlation},
             "delay_search": [{"integer_delay": m, "cost": c, "fraction": f} for m, c, f in self.delay_search],
         }
+        if self.problem_key is not None:
+            key = self.problem_key
+            doc["transcription"] = {"node_spacing": key.node_spacing, "delay_window": key.delay_window,
+                                    "nodes": -(-(self.n - 1) // key.node_spacing) + 1}
         if self.load is not None:
             doc["load"] = self.load.to_dict()
         return doc
@@ -597,7 +615,10 @@ class _StartPoint:
     fraction: float
 
     @classmethod
-    def of(cls, model: Model, values: Mapping[str, float], data: _Data, substeps: int) -> "_StartPoint":
+    def of(cls, model: Model, values: Mapping[str, float], data: _Data, substeps: int,
+           window: int = 1) -> "_StartPoint":
+        """The start of ``values``; the delay window (whole samples the fraction spans) starts
+        ``(window - 1) // 2`` samples below the start's integer delay, so the start is central."""
         n, h = len(data.pv), data.h
         cv_span = float(np.ptp(data.cv)) or 1.0
         p_start = np.array([values[k] for k in model.parameter_names])
@@ -610,8 +631,8 @@ class _StartPoint:
         p_start = np.maximum(p_start, lower * p_scale * (1 + START_ABOVE_BOUND))
         upper = np.array([par.upper for par in model.parameters]) / p_scale
         delay = values[DEAD_TIME] / h
-        m = int(min(max(math.floor(delay), 0), n - 3))
-        return cls(p_start, p_scale, lower, upper, m, float(_start_fraction(delay - m)))
+        m = int(min(max(math.floor(delay) - (window - 1) // 2, 0), n - 3))
+        return cls(p_start, p_scale, lower, upper, m, float(_start_fraction(delay - m, window)))
 
     def scaled(self, prob: ShootingProblem, phi, X, data: _Data, load_tilde=None) -> np.ndarray:
         """The decision vector of ``prob``: scaled parameters, the fraction ``phi``, scaled states
@@ -631,6 +652,25 @@ def _initial_guess(prob, data, start: _StartPoint, phi, m, from_data=False):
         if not np.all(np.isfinite(X)):
             X = np.tile(data.pv, (prob.nx, 1))
     return start.scaled(prob, phi, X, data)
+
+
+def node_spacing_for(lags, h: float, substeps: int = 1) -> int:
+    """Samples per shooting interval for lags ``lags`` at sample period ``h``: the largest power of
+    two within NODES_PER_LAG of the shortest lag, at most MAX_NODE_SPACING, and 1 when the lag
+    needs several RK4 steps per sample (docs/fit.md, "Shooting intervals")."""
+    if substeps > 1:
+        return 1
+    samples = min(lags) / (NODES_PER_LAG * h)
+    if not samples >= 2:
+        return 1
+    return int(min(MAX_NODE_SPACING, 2 ** int(math.floor(math.log2(samples)))))
+
+
+def _split_delay(phi: float, window: int) -> tuple:
+    """``(whole samples, fraction)`` of a delay window's ``phi`` in [0, window]: the fraction in
+    [0, 1], at 1 only on the window's top."""
+    whole = int(min(math.floor(float(phi)), window - 1))
+    return whole, float(phi) - whole
 
 
 def _integer_delay_cap(cv, n) -> int:
@@ -666,9 +706,9 @@ class _Solver:
         self.prob, self.data, self.start, self.stage = prob, data, start, stage
         self.cold, self.warm = prob.solvers(max_iter)
         if stage is None:
-            states = prob.nx * prob.n
+            states = prob.nx * prob.n_nodes
             self.bounds = dict(lbx=np.concatenate([start.lower, [0.0], np.full(states, -np.inf)]),
-                               ubx=np.concatenate([start.upper, [1.0], np.full(states, np.inf)]),
+                               ubx=np.concatenate([start.upper, [float(prob.delay_window)], np.full(states, np.inf)]),
                                lbg=np.concatenate([np.zeros(prob.n_eq), np.zeros(prob.n_ineq)]),
                                ubg=np.concatenate([np.zeros(prob.n_eq), np.full(prob.n_ineq, np.inf)]))
         else:
@@ -709,9 +749,12 @@ def _search_integer_delay(solver: _Solver, m: int, w0, phi_start, m_cap: int, ro
 
     The solve at m tells where the optimum lies: fraction at its upper bound -> optimum at
     m+1 or beyond; at its lower bound -> at m or before; inside -> found.  Steps grow until
-    the optimum is bracketed, then bisect.  At most ``rounds`` delays are solved.
+    the optimum is bracketed, then bisect.  At most ``rounds`` delays are solved.  With a delay
+    window of W samples (the fraction spans [0, W]) the solve at m covers the dead times m .. m+W
+    and the steps are W samples: the search is then the safeguard for an optimum outside the
+    first window.
     """
-    i_phi = solver.prob.np
+    i_phi, width = solver.prob.np, solver.prob.delay_window
     tried: dict[int, _Solution] = {}
     solves = 0
     lo, hi = 0, m_cap       # the optimum's integer part lies in [lo, hi]
@@ -719,17 +762,18 @@ def _search_integer_delay(solver: _Solver, m: int, w0, phi_start, m_cap: int, ro
     w_current, duals = w0, None
     for _ in range(rounds):
         if progress:
-            progress(f"fitting {solver.prob.model.name}: integer delay {current} samples")
+            progress(f"fitting {solver.prob.model.name}: integer delay {current} samples"
+                     + (f" (to {current + width})" if width > 1 else ""))
         sol, count = solver.solve_or_restart(current, w_current, duals, phi_start)
         solves += count
         tried[current] = sol
         phi = sol.w[i_phi]
-        if phi > 1 - PHI_AT_BOUND:
-            lo = max(lo, current + 1)
-            nxt = current + step if hi == m_cap else (lo + hi) // 2
+        if phi > width - PHI_AT_BOUND:
+            lo = max(lo, current + width)
+            nxt = current + step * width if hi == m_cap else (lo + hi) // 2 - (width - 1) // 2
         elif phi < PHI_AT_BOUND and current > 0:
             hi = min(hi, current)
-            nxt = current - step if lo == 0 else (lo + hi) // 2
+            nxt = current - step * width if lo == 0 else (lo + hi) // 2 - (width - 1) // 2
         else:
             break
         # the ARX start is usually within a few samples: the first two moves are single steps,
@@ -744,8 +788,8 @@ def _search_integer_delay(solver: _Solver, m: int, w0, phi_start, m_cap: int, ro
         # (then the states of that solution are consistent with the new integer part)
         nearest = min(tried, key=lambda k: abs(k - nxt))
         w_current = tried[nearest].w.copy()
-        w_current[i_phi] = _start_fraction(w_current[i_phi] + nearest - nxt)
-        duals = tried[nearest].duals if abs(nearest - nxt) == 1 else None
+        w_current[i_phi] = _start_fraction(w_current[i_phi] + nearest - nxt, width)
+        duals = tried[nearest].duals if abs(nearest - nxt) == width else None
         current = nxt
     return tried, solves
 
@@ -756,7 +800,9 @@ def _search_integer_delay(solver: _Solver, m: int, w0, phi_start, m_cap: int, ro
 def fit(log, model: Model = SOPDT, *, start: Mapping[str, float] | None = None, hold: str = "zoh",
         ic: str = "steady", weights=None, substeps: int | None = None, max_delay_steps: int = 12,
         max_iter: int = DEFAULT_MAX_ITER, search_delay: bool = True, warm: "FitResult | None" = None,
-        progress: Callable[[str], None] | None = None, load=None) -> FitResult:
+        progress: Callable[[str], None] | None = None, load=None, node_spacing: int | None = None,
+        delay_window: int | None = None) -> FitResult:
+    # long because its docstring documents every option; the body is about 45 lines
     """Fit ``model`` to a log by multiple shooting with a fractional dead time.
 
     Parameters
@@ -793,6 +839,14 @@ def fit(log, model: Model = SOPDT, *, start: Mapping[str, float] | None = None, 
         :data:`~hotrod_nlp.ident.load.LOAD_KAPPA`; ``"auto"``, segment length and penalty chosen
         by validation on held-out blocks.  The result's ``load`` is then a
         :class:`~hotrod_nlp.ident.load.LoadEstimate`.
+    node_spacing : int, optional
+        Samples per shooting interval; default :func:`node_spacing_for` the start's lags (a node
+        at every sample with a load).  Every sample is fitted whatever the spacing.
+    delay_window : int, optional
+        Whole samples the dead time may move within one IPOPT solve (default
+        :data:`DELAY_WINDOW` for a model with ``continuous_delay`` started from its own
+        ARX/SRIVC start, else 1; 1 with a load or ``search_delay=False``); the search over windows
+        is the safeguard when the optimum lies outside the first.
 
     Returns
     -------
@@ -803,7 +857,8 @@ def fit(log, model: Model = SOPDT, *, start: Mapping[str, float] | None = None, 
     if ic == "auto":
         return _fit_auto_ic(log, model, dict(start=start, hold=hold, weights=weights, substeps=substeps,
                                              max_delay_steps=max_delay_steps, max_iter=max_iter,
-                                             search_delay=search_delay, warm=warm, progress=progress), load)
+                                             search_delay=search_delay, warm=warm, progress=progress,
+                                             node_spacing=node_spacing, delay_window=delay_window), load)
     if ic not in IC_CHOICES:
         raise OptionError(f"unknown initial condition {ic!r}; choose one of {', '.join(IC_CHOICES)}")
     if load is not None and not (isinstance(load, str) and load == "auto"):
@@ -816,13 +871,11 @@ def fit(log, model: Model = SOPDT, *, start: Mapping[str, float] | None = None, 
         raise OptionError("warm start needs a fit of the same model on a log of the same length")
     pv_map, pv_log = PvMap.of(model, data.pv), data.pv
     if pv_map is not None:
-        # an extreme PV offset or scale: solve in normalised PV units, report in the log's (PvMap)
-        log = log.with_arrays(pv=pv_map.normalise(data.pv))
-        data = _prepare(log, weights)
-        start = None if start is None else pv_map.normalised_params(model, start)
-        if warm is not None:
-            warm = replace(warm, params=pv_map.normalised_params(model, warm.params),
-                           states=pv_map.normalise(warm.states))
+        log, data, start, warm = _normalised(pv_map, log, model, weights, start, warm)
+    if delay_window is None and not (start is None and warm is None):
+        # a given start or warm start may be far from the data (another CV transform, another
+        # fold): the integer search from it is the robust path (docs/fit.md)
+        delay_window = 1
     if start is None:
         start = warm.params if warm is not None else _arx_start(log, model, ic=ic, load=load)
     values = model.start_values(start)
@@ -833,21 +886,42 @@ def fit(log, model: Model = SOPDT, *, start: Mapping[str, float] | None = None, 
     if load is not None:
         return _fit_load(log, model, load, pv_map, pv_log, data, values, warm,
                          _Options(hold, ic, substeps, max_iter, max_delay_steps + 1 if search_delay else 1, progress))
-    key = ProblemKey(model, n, hold, ic, substeps)
-    prob = problem_cache.get(key)
-    start_point = _StartPoint.of(model, values, data, substeps)
+    key = _problem_key(model, n, hold, ic, substeps, lags, h, node_spacing, delay_window if search_delay else 1)
+    prob, window = problem_cache.get(key), key.delay_window
+    start_point = _StartPoint.of(model, values, data, substeps, window)
 
     t_solve = _time.perf_counter()
     m, phi_start = start_point.integer_delay, start_point.fraction
     if warm is not None:
-        m = warm.integer_delay
-        phi_start = float(min(max(warm.params[DEAD_TIME] / h - warm.integer_delay, 0.0), 1.0))
+        m = int(min(max(warm.integer_delay - (window - 1) // 2, 0), n - 3))
+        phi_start = float(min(max(warm.params[DEAD_TIME] / h - m, 0.0), window))
         w0 = start_point.scaled(prob, phi_start, warm.states, data)
     else:
         w0 = _initial_guess(prob, data, start_point, phi_start, m)
     best, best_m, info, tried = _solve(prob, data, start_point, max_iter, m, w0, phi_start,
                                        max_delay_steps + 1 if search_delay else 1, progress, t_solve)
     return _make_result(prob, key, data, log, best, best_m, start_point, info, tried, pv_map, pv_log)
+
+
+def _normalised(pv_map: PvMap, log, model, weights, start, warm) -> tuple:
+    """``(log, data, start, warm)`` in normalised PV units: a fit with an extreme PV offset or scale
+    is solved in them and reported in the log's (:class:`PvMap`)."""
+    log = log.with_arrays(pv=pv_map.normalise(np.asarray(log.pv, float)))
+    data = _prepare(log, weights)
+    start = None if start is None else pv_map.normalised_params(model, start)
+    if warm is not None:
+        warm = replace(warm, params=pv_map.normalised_params(model, warm.params), states=pv_map.normalise(warm.states))
+    return log, data, start, warm
+
+
+def _problem_key(model, n, hold, ic, substeps, lags, h, node_spacing, delay_window) -> ProblemKey:
+    """The NLP of a fit without a load: its node spacing (default from the lags) and delay window
+    (default :data:`DELAY_WINDOW` for a model with ``continuous_delay``, else 1)."""
+    if node_spacing is None:
+        node_spacing = node_spacing_for(lags, h, substeps)
+    if delay_window is None:
+        delay_window = DELAY_WINDOW if model.continuous_delay else 1
+    return ProblemKey(model, n, hold, ic, substeps, node_spacing=int(node_spacing), delay_window=int(delay_window))
 
 
 def _solve(prob, data, start_point, max_iter, m, w0, phi_start, rounds, progress, t_solve, stage=None):
@@ -1308,7 +1382,10 @@ def _make_result(prob, key, data, log, best: _Solution, m, start: _StartPoint, i
     w = best.w
     p_tilde, phi = w[:npar], float(w[npar])
     pvec = p_tilde * start.p_scale
-    X = data.x_offset + data.x_scale * prob.states_of(w)
+    # the solve's window starts at m; its whole samples of phi are integer delay, the rest fraction
+    whole, fraction = _split_delay(phi, prob.delay_window)
+    covered = frozenset(k + j for k in tried for j in range(prob.delay_window))
+    X = data.x_offset + data.x_scale * prob.states_of(w, best.P)
     fitted = prob.output(X, pvec)
     resid = data.pv - fitted
     mask = data.weight > 0
@@ -1328,17 +1405,18 @@ def _make_result(prob, key, data, log, best: _Solution, m, start: _StartPoint, i
     warnings = fit_warnings(FitFacts(
         model=model, params=params, stderr=cov.stderr, correlation=cov.correlation, estimated=cov.estimated,
         converged=info.success, solver_status=info.status,
-        bound_parameters=tuple((names[i], pvec[i]) for i in at_bound), integer_delay=m, fraction=phi,
-        dead_time_at_zero=phi_at_bound, solved_delays=frozenset(tried), condition=cov.condition,
+        bound_parameters=tuple((names[i], pvec[i]) for i in at_bound), integer_delay=m + whole, fraction=fraction,
+        dead_time_at_zero=phi_at_bound, solved_delays=covered, condition=cov.condition,
         covariance_error=cov.error, time=data.time, cv=data.cv,
         early=(early_residual_test(resid, data.weight, cov.sigma,
                                    params[DEAD_TIME] + sum(params[k] for k in model.lag_names), data.h)
                if prob.ic == "steady" else None)))
-    search = tuple(sorted((k, v.cost, float(v.w[npar])) for k, v in tried.items()))
+    search = tuple(sorted((k + _split_delay(v.w[npar], prob.delay_window)[0], v.cost,
+                           _split_delay(v.w[npar], prob.delay_window)[1]) for k, v in tried.items()))
     return FitResult(
         model=model, params=params, stderr=cov.stderr, correlation=cov.correlation, estimated=cov.estimated,
         mse=mse, n=n, residuals=resid, fitted=fitted, time=data.time, cv=data.cv, pv=pv, solver=info,
-        warnings=warnings, hold=prob.hold, ic=prob.ic, sample_period=data.h, integer_delay=m,
+        warnings=warnings, hold=prob.hold, ic=prob.ic, sample_period=data.h, integer_delay=m + whole,
         delay_search=search, x0=X[:, 0].copy(), sigma=cov.sigma,
         weights=None if np.all(data.weight == 1) else data.weight, stderr_white=cov.stderr_white, states=X,
         units=dict(getattr(log, "units", {}) or {}), problem_key=key,

@@ -93,6 +93,10 @@ _WARM_START_OPTIONS = {"ipopt.warm_start_init_point": "yes", "ipopt.mu_init": 1e
                        "ipopt.warm_start_bound_push": 1e-6, "ipopt.warm_start_mult_bound_push": 1e-6}
 
 
+#: The Hessian the NLP gives IPOPT (:class:`~hotrod_nlp.ident.separable.SeparableNLP`).
+HESSIAN = "exact"
+
+
 def _ipopt_options(n: int, max_iter: int) -> dict:
     """IPOPT's options for an NLP of ``n`` samples with iteration limit ``max_iter``."""
     return {
@@ -132,10 +136,18 @@ class ShootingProblem:
     load_segment : int
         Samples per segment of a piecewise-constant load at the plant input (module docstring);
         0 (default) for none.
+    node_spacing : int
+        Samples per shooting interval (module docstring, "Shooting intervals"); 1 (default) puts a
+        node at every sample.  A problem with a load has a node at every sample.
+    delay_window : int
+        Whole samples the dead time may move inside one solve (module docstring, "One NLP over
+        the delay"): the fraction phi lies in [0, delay_window]; 1 (default) is the fraction of
+        one sample.  A problem with a load has a window of 1.
     """
 
     def __init__(self, model: Model, n: int, *, hold: str = "zoh", ic: str = "steady", substeps: int = 1,
-                 max_iter: int = DEFAULT_MAX_ITER, load_segment: int = 0):
+                 max_iter: int = DEFAULT_MAX_ITER, load_segment: int = 0, node_spacing: int = 1,
+                 delay_window: int = 1):
         if hold not in HOLDS:
             raise OptionError(f"unknown hold {hold!r}; choose one of {', '.join(HOLDS)}")
         if ic not in INITIAL_CONDITIONS:
@@ -144,6 +156,17 @@ class ShootingProblem:
             raise OptionError(f"need at least 3 samples to fit, got {n}")
         self.model, self.n, self.hold, self.ic, self.substeps = model, n, hold, ic, substeps
         self.load_segment = int(load_segment)
+        self.node_spacing = int(node_spacing)
+        self.delay_window = int(delay_window)
+        for name, value in (("node spacing", self.node_spacing), ("delay window", self.delay_window)):
+            if value < 1 or (self.load_segment > 0 and value != 1):
+                raise OptionError(f"{name} {value} needs to be a whole number >= 1 (1 with a load)")
+        # shooting intervals: interval j runs from sample interval_start[j] for interval_length[j]
+        # samples; the nodes are the interval starts and the last sample
+        self.interval_start = np.arange(0, n - 1, self.node_spacing)
+        self.interval_length = np.minimum(self.node_spacing, n - 1 - self.interval_start)
+        self.node_samples = np.append(self.interval_start, n - 1)
+        self.n_nodes = self.node_samples.size
         # load segments: interval k lies in segment k // L; the last node joins the last segment
         self.n_load = -(-(n - 1) // self.load_segment) if self.load_segment > 0 else 0
         self.nx = len(model.states)
@@ -189,8 +212,9 @@ class ShootingProblem:
     # -- the NLP ----------------------------------------------------------------------------------
     # NLP parameters (data and scales; changing them never rebuilds the NLP), in this order.
     # Entries marked per-sample / per-interval hold one value per sample / interval.
-    _PARAMETER_LAYOUT = (("pv", "sample"), ("weight", "sample"), ("u_before", "interval"),
-                         ("u_at", "interval"), ("u_after", "interval"), ("t_start", "interval"),
+    # The delayed CV is a window of samples per interval, "u_lag{j}" = u_{k-m-j} for
+    # j = -1 .. delay_window (see _window_names); with a window of 1 they are u_after, u_at, u_before.
+    _PARAMETER_LAYOUT = (("pv", "sample"), ("weight", "sample"), ("u_window", "window"), ("t_start", "interval"),
                          ("h", 1), ("p_scale", "npar"), ("x_offset", 1), ("x_scale", 1),
                          ("u_first", 1), ("pv_first", 1), ("ic_scale", 1))
 
@@ -207,7 +231,8 @@ class ShootingProblem:
     # d_j - d_j-1) then stays inside the band of the nodes around it, instead of adding a second
     # dense strip of columns at the end that the factorisation would have to carry through.
     def _node(self, k):
-        """Decision-variable columns of the states of nodes ``k`` (one row per node)."""
+        """Decision-variable columns of the states of nodes ``k`` (one row per node; with a load every
+        sample is a node)."""
         k = np.asarray(k)
         before = 3 * (np.minimum(k // self.load_segment, self.n_load - 1) + 1) if self.n_load else 0
         return self.np + 1 + np.asarray(before)[..., None] + k[:, None] * self.nx + np.arange(self.nx)
@@ -220,14 +245,16 @@ class ShootingProblem:
         return d, d + 1, d + 2
 
     def state_columns(self):
-        """Decision-variable columns of every state, shape (n, nx): row k holds node k's."""
-        return self._node(np.arange(self.n))
+        """Decision-variable columns of every node's states, shape (nodes, nx): row j holds node j's."""
+        return self._node(np.arange(self.n_nodes))
 
     def decision_vector(self, p_tilde, phi, X_tilde, load_tilde=None) -> np.ndarray:
-        """The decision vector from scaled parameters, fraction, scaled states (nx x n) and, for a
-        problem with a load, the scaled load levels (one per segment; default 0, increments 0)."""
+        """The decision vector from scaled parameters, fraction, scaled states at every sample (nx x n;
+        the nodes' are taken) and, for a problem with a load, the scaled load levels (one per
+        segment; default 0, increments 0)."""
         if not self.n_load:
-            return np.concatenate([p_tilde, [phi], np.asarray(X_tilde).ravel(order="F")])
+            nodes = np.asarray(X_tilde)[:, self.node_samples]
+            return np.concatenate([p_tilde, [phi], nodes.ravel(order="F")])
         w = np.zeros(self.n_w)
         w[:self.np], w[self.np] = p_tilde, phi
         w[self.state_columns()] = np.asarray(X_tilde).T
@@ -239,9 +266,15 @@ class ShootingProblem:
             w[plus], w[minus] = np.maximum(step, 0), np.maximum(-step, 0)
         return w
 
-    def states_of(self, w) -> np.ndarray:
-        """The scaled states (nx x n) in decision vector ``w``."""
-        return np.asarray(w)[self.state_columns()].T
+    def states_of(self, w, P=None) -> np.ndarray:
+        """The scaled states at every sample (nx x n) of decision vector ``w``: the nodes', and in
+        between them the interval map run from each node on the data ``P`` (needed when the
+        nodes are more than one sample apart)."""
+        if self.node_spacing == 1:
+            return np.asarray(w)[self.state_columns()].T
+        if P is None:
+            raise ValueError("states between shooting nodes need the NLP parameters P")
+        return np.array(self._trajectory_fn(w, P))
 
     def segment_of_interval(self) -> np.ndarray:
         """The load segment of every interval (empty without a load)."""
@@ -251,7 +284,10 @@ class ShootingProblem:
         """Positions of each entry of :attr:`_PARAMETER_LAYOUT` in the NLP parameter vector."""
         sizes = {"sample": self.n, "interval": self.n - 1, "npar": self.np}
         self._layout, pos = {}, 0
-        for name, kind in self._PARAMETER_LAYOUT + (self._LOAD_PARAMETER_LAYOUT if self.n_load else ()):
+        layout = self._PARAMETER_LAYOUT + (self._LOAD_PARAMETER_LAYOUT if self.n_load else ())
+        layout = sum((tuple((lag, "interval") for lag in self._window_names()) if kind == "window" else ((name, kind),)
+                      for name, kind in layout), ())
+        for name, kind in layout:
             size = sizes.get(kind, kind)
             self._layout[name] = (np.arange(pos, pos + size), kind)
             pos += size
@@ -265,39 +301,137 @@ class ShootingProblem:
             cols.append(idx[:count, None] if kind in ("sample", "interval") else np.tile(idx, (count, 1)))
         return np.hstack(cols)
 
-    def _residual_elements(self):
-        """The squared residual (objective) and the weighted residual (Gauss-Newton) elements.
+    def _interval_kinds(self):
+        """``[(length, intervals)]``: the shooting intervals grouped by their number of samples (all
+        :attr:`node_spacing` long but perhaps the last)."""
+        kinds = [(int(length), np.flatnonzero(self.interval_length == length))
+                 for length in np.unique(self.interval_length)]
+        # in interval order, so that stacked residuals are in sample order
+        return sorted(kinds, key=lambda kind: kind[1][0])
 
-        z = (p~, x~_k); d = (pv_k, weight_k, x_offset, x_scale, p_scale).
+    def _span(self, name, starts, length):
+        """Data index rows of a per-sample / per-interval entry over ``length`` samples from each start."""
+        idx, _ = self._layout[name]
+        return idx[np.asarray(starts)[:, None] + np.arange(length)]
+
+    def _window_names(self):
+        """The per-interval entries of the delayed CV window: u_{k-m-j}, j = -1 .. delay_window."""
+        return tuple(f"u_lag{j}" for j in range(-1, self.delay_window + 1))
+
+    def _delayed(self, phi, window):
+        """``(fraction, u_before, u_at, u_after)`` of the interval map for the delay (m + phi) h over a
+        window of ``window[j + 1]`` = u_{k-m-j} (module docstring, "One NLP over the delay").
+
+        The whole samples of phi pick the window's samples, the rest is the fraction: piecewise,
+        continuous in phi, and exactly today's map for a window of one."""
+        if self.delay_window == 1:
+            return phi, window[2], window[1], window[0]
+        whole = ca.fmin(ca.floor(phi), self.delay_window - 1)
+        pick = [whole == j for j in range(self.delay_window)]
+        u_at = sum(pick[j] * window[j + 1] for j in range(self.delay_window))
+        u_before = sum(pick[j] * window[j + 2] for j in range(self.delay_window))
+        u_after = sum(pick[j] * window[j] for j in range(self.delay_window))
+        return phi - whole, u_before, u_at, u_after
+
+    def _run(self, z_x, p, phi, d_u, d_shared, steps):
+        """Scaled states at the ``steps + 1`` samples of a shooting interval from its node's scaled
+        states ``z_x``: the interval map applied sample by sample.  ``d_u`` holds the per-sample
+        rows of the delayed-CV window and of t_start, ``d_shared`` (h, x_offset, x_scale)."""
+        h, x_offset, x_scale = d_shared[0], d_shared[1], d_shared[2]
+        x = x_offset + x_scale * z_x
+        states = [z_x]
+        for i in range(steps):
+            fraction, u_before, u_at, u_after = self._delayed(phi, [row[i] for row in d_u[:-1]])
+            x = self.F(x, p, fraction, u_before, u_at, u_after, d_u[-1][i], h)
+            states.append((x - x_offset) / x_scale)
+        return states
+
+    def _interval_symbols(self, length, steps, with_pv):
+        """Symbols of an interval element: z = (p~, phi, x~_node), and d = ([pv, weight,] the
+        per-sample inputs and times of ``steps`` samples, h, x_offset, x_scale, p_scale)."""
+        npar, nx, rows = self.np, self.nx, self.delay_window + 3
+        z = ca.SX.sym("z", npar + 1 + nx)
+        n_pv = 2 * length if with_pv else 0
+        d = ca.SX.sym("d", n_pv + rows * steps + 3 + npar)
+        d_u = [d[n_pv + j * steps: n_pv + (j + 1) * steps] for j in range(rows)]
+        shared = d[n_pv + rows * steps: n_pv + rows * steps + 3]
+        p = z[:npar] * d[n_pv + rows * steps + 3:]
+        return z, d, d_u, shared, p
+
+    def _interval_data(self, starts, length, steps, with_pv):
+        """The data index rows matching :meth:`_interval_symbols`."""
+        count = len(starts)
+        rows = [self._span(name, starts, length) for name in ("pv", "weight")] if with_pv else []
+        rows += [self._span(name, starts, steps) for name in self._window_names() + ("t_start",)]
+        return np.hstack(rows + [self._data(count, "h", "x_offset", "x_scale", "p_scale")])
+
+    def _residual_elements(self):
+        """The squared residuals (objective) and the weighted residuals (Gauss-Newton), one element
+        kind per interval length and one for the last sample, in sample order.
+
+        An interval element sees the samples from its node up to the next node (excluded), whose
+        states it integrates from the node's: z = (p~, phi, x~_node).  The last sample's element
+        sees only the last node: z = (p~, x~_last); d = (pv, weight, x_offset, x_scale, p_scale).
         """
-        n, npar = self.n, self.np
-        z, d = ca.SX.sym("z", npar + self.nx), ca.SX.sym("d", 4 + npar)
+        npar, nx = self.np, self.nx
+        objectives, residuals = [], []
+        for length, intervals in self._interval_kinds():
+            z, d, d_u, shared, p = self._interval_symbols(length, length - 1, True)
+            states = self._run(z[npar + 1:], p, z[npar], d_u, shared, length - 1)
+            x_offset, x_scale = shared[1], shared[2]
+            resid = ca.vertcat(*[(self.y_fn(x_offset + x_scale * x, p) - d[i]) / x_scale for i, x in enumerate(states)])
+            weight = d[length: 2 * length]
+            starts = self.interval_start[intervals]
+            var = np.hstack([np.tile(np.arange(npar + 1), (len(intervals), 1)), self._node(intervals)])
+            data = self._interval_data(starts, length, length - 1, True)
+            objectives.append(Element(ca.Function("residual2", [z, d], [ca.dot(weight, resid**2)]), var, data,
+                                      ca.Function("residual_root", [z, d], [ca.sqrt(weight) * resid])))
+            # the weighted residual in PV units, for the Gauss-Newton covariance
+            residuals.append(Element(ca.Function("residual", [z, d], [ca.sqrt(weight) * resid * x_scale]), var, data))
+        z, d = ca.SX.sym("z", npar + nx), ca.SX.sym("d", 4 + npar)
         resid = (self.y_fn(d[2] + d[3] * z[npar:], z[:npar] * d[4:]) - d[0]) / d[3]
-        residual_vars = np.hstack([np.tile(np.arange(npar), (n, 1)), self._node(np.arange(n))])
-        residual_data = np.hstack([self._data(n, "pv", "weight"), self._data(n, "x_offset", "x_scale", "p_scale")])
-        objective = Element(ca.Function("residual2", [z, d], [d[1] * resid**2]), residual_vars, residual_data)
-        # the weighted residual in PV units, for the Gauss-Newton covariance
-        residual = Element(ca.Function("residual", [z, d], [ca.sqrt(d[1]) * resid * d[3]]),
-                           residual_vars, residual_data)
-        return objective, residual
+        last = [self.n_nodes - 1]
+        var = np.hstack([np.arange(npar)[None, :], self._node(last)])
+        idx_pv, _ = self._layout["pv"]
+        idx_w, _ = self._layout["weight"]
+        data = np.hstack([[[idx_pv[-1], idx_w[-1]]], self._data(1, "x_offset", "x_scale", "p_scale")])
+        objectives.append(Element(ca.Function("residual2_last", [z, d], [d[1] * resid**2]), var, data,
+                                  ca.Function("residual_root_last", [z, d], [ca.sqrt(d[1]) * resid])))
+        residuals.append(Element(ca.Function("residual_last", [z, d], [ca.sqrt(d[1]) * resid * d[3]]), var, data))
+        return objectives, residuals
+
+    def _trajectory(self):
+        """MX expression of the scaled states at every sample (nx x n) from the decision vector and
+        the data: the nodes, and the interval map run from each node in between."""
+        npar, nx = self.np, self.nx
+        pieces = []
+        for length, intervals in self._interval_kinds():
+            z, d, d_u, shared, p = self._interval_symbols(length, length - 1, False)
+            states = self._run(z[npar + 1:], p, z[npar], d_u, shared, length - 1)
+            var = np.hstack([np.tile(np.arange(npar + 1), (len(intervals), 1)), self._node(intervals)])
+            element = Element(ca.Function("trajectory", [z, d], [ca.vertcat(*states)]), var,
+                              self._interval_data(self.interval_start[intervals], length, length - 1, False))
+            pieces.append((intervals, ca.reshape(self._nlp.values(element), nx, length * len(intervals))))
+        last = self._nlp.w[self._node([self.n_nodes - 1])[0].tolist()]
+        return ca.horzcat(*[piece for _, piece in pieces], last)
 
     def _continuity_element(self):
-        """x_{k+1} = F(x_k, ...) scaled: z = (p~, phi, x~_k, x~_k+1); d = (u's, t_k, h, x_offset, x_scale, p_scale)."""
+        """x_node+1 = the interval map run over the shooting interval from x_node, scaled, one element
+        kind per interval length: z = (p~, phi, x~_node, x~_node+1); d = (u's, t's, h, x_offset,
+        x_scale, p_scale)."""
         if self.n_load:
-            return self._load_continuity_element()
-        n, nx, npar = self.n, self.nx, self.np
-        z, d = ca.SX.sym("z", npar + 1 + 2 * nx), ca.SX.sym("d", 7 + npar)
-        xk = d[5] + d[6] * z[npar + 1: npar + 1 + nx]
-        xk1 = d[5] + d[6] * z[npar + 1 + nx:]
-        x_end = self.F(xk, z[:npar] * d[7:], z[npar], d[0], d[1], d[2], d[3], d[4])
-        k_int = np.arange(n - 1)
-        return Element(
-            ca.Function("continuity", [z, d], [(x_end - xk1) / d[6]]),
-            np.hstack([np.tile(np.arange(npar), (n - 1, 1)), np.full((n - 1, 1), npar), self._node(k_int),
-                       self._node(k_int + 1)]),
-            np.hstack([self._data(n - 1, "u_before", "u_at", "u_after", "t_start"),
-                       self._data(n - 1, "h", "x_offset", "x_scale", "p_scale")]),
-        )
+            return [self._load_continuity_element()]
+        npar, nx = self.np, self.nx
+        elements = []
+        for length, intervals in self._interval_kinds():
+            z_node, d, d_u, shared, p = self._interval_symbols(length, length, False)
+            z_next = ca.SX.sym("z_next", nx)
+            x_end = self._run(z_node[npar + 1:], p, z_node[npar], d_u, shared, length)[-1]
+            var = np.hstack([np.tile(np.arange(npar + 1), (len(intervals), 1)), self._node(intervals),
+                             self._node(intervals + 1)])
+            elements.append(Element(ca.Function("continuity", [ca.vertcat(z_node, z_next), d], [x_end - z_next]), var,
+                                    self._interval_data(self.interval_start[intervals], length, length, False)))
+        return elements
 
     def _load_continuity_element(self):
         """As :meth:`_continuity_element` with the segment's load added to the input:
@@ -314,7 +448,7 @@ class ShootingProblem:
             ca.Function("continuity_load", [z, d], [(x_end - xk1) / d[6]]),
             np.hstack([np.tile(np.arange(npar), (n - 1, 1)), np.full((n - 1, 1), npar), d_cols[:, None],
                        self._node(k_int), self._node(k_int + 1)]),
-            np.hstack([self._data(n - 1, "u_before", "u_at", "u_after", "t_start"),
+            np.hstack([self._data(n - 1, "u_lag1", "u_lag0", "u_lag-1", "t_start"),
                        self._data(n - 1, "h", "x_offset", "x_scale", "p_scale", "load_scale")]),
         )
 
@@ -358,17 +492,16 @@ class ShootingProblem:
 
     def _build_nlp(self):
         n, nx, npar = self.n, self.nx, self.np
-        self.n_w = npar + 1 + nx * n
+        self.n_w = npar + 1 + nx * self.n_nodes
         self._layout_parameters()
         self.n_w += 3 * self.n_load
-        objective, self._residual_element = self._residual_elements()
+        objectives, self._residual_elements_gn = self._residual_elements()
         continuity = self._continuity_element()
         # constraint order: initial condition, continuity (node by node), load increments, model
         # inequalities
         ic = self._initial_condition_element()
-        constraints = ([] if ic is None else [ic]) + [continuity]
+        constraints = ([] if ic is None else [ic]) + continuity
         self.n_ic = self.steady_rows() if self.ic == "steady" else (nx if self.ic == "rest" else 0)
-        objectives = [objective]
         self.n_load_eq = max(self.n_load - 1, 0)
         if self.n_load_eq:
             increment, penalty = self._load_elements()
@@ -376,12 +509,14 @@ class ShootingProblem:
             objectives.append(penalty)
         if self.n_ineq:
             constraints.append(self._inequality_element())
-        self.n_eq = self.n_ic + nx * (n - 1)
-        self._nlp = SeparableNLP(self.n_w, self.n_P, objectives, constraints)
+        self.n_eq = self.n_ic + nx * (self.n_nodes - 1)
+        self._nlp = SeparableNLP(self.n_w, self.n_P, objectives, constraints, HESSIAN)
         # For the Gauss-Newton covariance: Jacobians of the equality constraints and of the residuals.
-        _, jac_r = self._nlp.stack_and_jacobian([self._residual_element], n)
-        _, jac_eq = self._nlp.stack_and_jacobian(constraints[: (1 if self.n_ic else 0) + 1], self.n_eq)
+        _, jac_r = self._nlp.stack_and_jacobian(self._residual_elements_gn, n)
+        _, jac_eq = self._nlp.stack_and_jacobian(constraints[: (1 if self.n_ic else 0) + len(continuity)], self.n_eq)
         self._jac_fn = ca.Function("gauss_newton_jacobians", [self._nlp.w, self._nlp.P], [jac_eq, jac_r])
+        if self.node_spacing > 1:
+            self._trajectory_fn = ca.Function("trajectory", [self._nlp.w, self._nlp.P], [self._trajectory()])
 
     def steady_rows(self) -> int:
         """Rows of the steady initial condition: every state, or, for an integrating model, every
@@ -407,17 +542,18 @@ class ShootingProblem:
         return self._jac_fn(w, P)
 
     # -- data -> NLP parameters ---------------------------------------------------------------------
-    def shifted_inputs(self, cv: np.ndarray, m: int):
-        """u_{k-m-1}, u_{k-m}, u_{k-m+1} for k = 0..n-2; before the record the input holds its first value."""
-        return delayed_inputs(cv, m)
+    def window_inputs(self, cv: np.ndarray, m: int):
+        """u_{k-m-j} for j = -1 .. delay_window and k = 0..n-2 (the rows of :meth:`_window_names`);
+        before the record the input holds its first value, past its end the last."""
+        k = np.arange(self.n - 1)
+        return [cv[np.clip(k - m - j, 0, self.n - 1)] for j in range(-1, self.delay_window + 1)]
 
     def parameter_vector(self, data, m: int, p_scale: np.ndarray, load_scale: float = 1.0,
                          load_penalty: float = 0.0) -> np.ndarray:
         """The NLP parameters (:attr:`_PARAMETER_LAYOUT`) for ``data`` at integer delay ``m``; for a
         problem with a load, its scale (CV units) and penalty weight too."""
-        u_before, u_at, u_after = self.shifted_inputs(data.cv, m)
         return np.concatenate([
-            data.pv, data.weight, u_before, u_at, u_after, data.t_start, [data.h], p_scale,
+            data.pv, data.weight, *self.window_inputs(data.cv, m), data.t_start, [data.h], p_scale,
             [data.x_offset, data.x_scale, data.cv[0], data.pv[0], data.ic_scale],
         ] + ([[load_scale, load_penalty]] if self.n_load else []))
 
@@ -478,6 +614,8 @@ class ProblemKey:
     ic: str = "steady"
     substeps: int = 1
     load_segment: int = 0
+    node_spacing: int = 1
+    delay_window: int = 1
 
 
 class ProblemCache:
@@ -508,7 +646,8 @@ class ProblemCache:
             self._problems.move_to_end(key)
             return problem
         problem = ShootingProblem(key.model, key.n, hold=key.hold, ic=key.ic, substeps=key.substeps,
-                                  load_segment=key.load_segment)
+                                  load_segment=key.load_segment, node_spacing=key.node_spacing,
+                                  delay_window=key.delay_window)
         self.built += 1
         self._problems[key] = problem
         while len(self._problems) > self.max_size:
@@ -531,10 +670,12 @@ problem_cache = ProblemCache()
 
 
 def get_problem(model: Model, n: int, *, hold="zoh", ic="steady", substeps=1,
-                max_iter=DEFAULT_MAX_ITER, load_segment: int = 0) -> ShootingProblem:
+                max_iter=DEFAULT_MAX_ITER, load_segment: int = 0, node_spacing: int = 1,
+                delay_window: int = 1) -> ShootingProblem:
     """The cached :class:`ShootingProblem` for this model shape (built on first use), with its
     solvers for ``max_iter`` ready."""
-    problem = problem_cache.get(ProblemKey(model, n, hold, ic, substeps, load_segment))
+    problem = problem_cache.get(ProblemKey(model, n, hold, ic, substeps, load_segment, node_spacing,
+                                                 delay_window))
     problem.solvers(max_iter)
     return problem
 
