@@ -5,6 +5,8 @@ Usage (from the repository root)::
     git worktree add --detach /tmp/hotrod_io_old <REV-before>   # the old code, once
     python -m benchmarks.bench_io --old-dir /tmp/hotrod_io_old  # writes benchmarks/results/io.md
     python -m benchmarks.bench_io --quick                       # 10^3..10^5 rows, this tree only
+    git archive REV hotrod_nlp | tar -x -C DIR                  # or an exported tree (no worktree), then
+    python -m benchmarks.bench_io --old-dir DIR --old-rev REV
 
 Each log is a Hot Rod-style TSV (quoted header, CRLF, two decimals, as
 ``../shared/hotrod/Hotrod.txt``), made of the real log's CV and PV repeated end to end (a
@@ -12,8 +14,10 @@ synthetic step response when the real log is absent) with the time running on (t
 gives each file's size; 2 million rows are about 50 MB, the issue's were 35 MB).  Every
 measurement runs in a fresh interpreter (``python -c``) with the tree under test first on
 ``sys.path``, so the old and the new code never share a process, and peak memory is that
-process's ``ru_maxrss``.  The old and new checks must return the same ids and texts: the
-"same checks" column says whether they did.
+process's ``ru_maxrss``.  Times are the child's CPU time (``time.process_time``): on a 2-core
+machine shared with other jobs the wall clock measures the load as much as the code.  The old
+and new code must read the same data (time, CV, PV and the loader's notes, compared by hash:
+"same data") and return the same check ids and texts ("same checks").
 """
 
 from __future__ import annotations
@@ -44,18 +48,20 @@ CHILD_TIMEOUT = 900.0
 _SYNTHETIC = {"gain": 3.78, "tau": 170.0, "step_row": 86, "rows": 1318, "cv0": 10.0, "cv1": 80.0, "pv0": 114.0}
 
 _CHILD = r"""
-import json, resource, sys, time
+import hashlib, json, resource, sys, time
 sys.path.insert(0, sys.argv[1])
+import numpy as np
 from hotrod_nlp.io import read_log
 from hotrod_nlp.diagnosis.checks import check_log
-t0 = time.perf_counter()
+t0 = time.process_time()
 log = read_log(sys.argv[2])
-t1 = time.perf_counter()
+t1 = time.process_time()
 checks = check_log(log)
-t2 = time.perf_counter()
+t2 = time.process_time()
+data = hashlib.sha1(np.concatenate([log.time, log.cv, log.pv]).tobytes() + repr(log.notes).encode()).hexdigest()
 print(json.dumps({"n": log.n, "read_s": t1 - t0, "check_s": t2 - t1,
                   "rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0,
-                  "checks": [[c.id, c.text] for c in checks]}))
+                  "checks": [[c.id, c.text] for c in checks], "data": data}))
 """
 
 
@@ -119,22 +125,35 @@ def _ratio(old, new, key):
 
 
 def _table(rows, with_old: bool) -> list:
-    head = "| rows | MB | read_log (s) | check_log (s) | peak RSS (MB) |"
+    head = "| rows | MB | read_log CPU (s) | check_log CPU (s) | peak RSS (MB) |"
     rule = "|---:|---:|---:|---:|---:|"
     if with_old:
-        head += (" old read_log (s) | old check_log (s) | old peak RSS (MB) | read speed-up | check speed-up |"
-                 " same checks |")
-        rule += "---:|---:|---:|---:|---:|:---:|"
+        head += (" old read_log CPU (s) | old check_log CPU (s) | old peak RSS (MB) | read speed-up | check speed-up |"
+                 " same data | same checks |")
+        rule += "---:|---:|---:|---:|---:|:---:|:---:|"
     lines = [head, rule]
     for n, size_mb, new, old in rows:
         line = (f"| {n:,} | {size_mb:.1f} | {_cell(new, 'read_s', '.3f')} | {_cell(new, 'check_s', '.3f')} | "
                 f"{_cell(new, 'rss_mb', '.0f')} |")
         if with_old:
-            same = "—" if "error" in old or "error" in new else ("yes" if old["checks"] == new["checks"] else "NO")
+            failed = "error" in old or "error" in new
+            same = "—" if failed else ("yes" if old["checks"] == new["checks"] else "NO")
+            data = "—" if failed or "data" not in old else ("yes" if old["data"] == new["data"] else "NO")
             line += (f" {_cell(old, 'read_s', '.3f')} | {_cell(old, 'check_s', '.3f')} | {_cell(old, 'rss_mb', '.0f')}"
-                     f" | {_ratio(old, new, 'read_s')} | {_ratio(old, new, 'check_s')} | {same} |")
+                     f" | {_ratio(old, new, 'read_s')} | {_ratio(old, new, 'check_s')} | {data} | {same} |")
         lines.append(line)
     return lines
+
+
+def _check_differences(rows) -> list:
+    """One line per size whose old and new checks differ: the ids each returned."""
+    out = []
+    for n, _, new, old in rows:
+        if old is None or "error" in old or "error" in new or old["checks"] == new["checks"]:
+            continue
+        ids_old, ids_new = [c[0] for c in old["checks"]], [c[0] for c in new["checks"]]
+        out.append(f"- {n:,} rows: checks differ: old {', '.join(ids_old) or 'none'}; new {', '.join(ids_new) or 'none'}.")
+    return ["", "Checks that differ between the old and the new code:", ""] + out if out else []
 
 
 def _growth(rows) -> list:
@@ -151,6 +170,9 @@ def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--old-dir", type=Path, default=None,
                         help="a checkout of the code before the change (git worktree), measured side by side")
+    parser.add_argument("--old-rev", default=None,
+                        help="the commit the --old-dir code is from, for the table (default: git rev-parse in it; "
+                             "give it for an exported tree, e.g. git archive REV hotrod_nlp | tar -x -C DIR)")
     parser.add_argument("--quick", action="store_true", help="10^3..10^5 rows only")
     parser.add_argument("--output", type=Path, default=RESULTS, help="the markdown file to write")
     args = parser.parse_args(argv)
@@ -173,15 +195,17 @@ def main(argv=None) -> int:
     load = os.getloadavg()[0]
     text = ["# Loading and checking large logs (`benchmarks/bench_io.py`)", "",
             f"`python -m benchmarks.bench_io{' --old-dir ' + str(args.old_dir) if args.old_dir else ''}"
+            f"{' --old-rev ' + args.old_rev if args.old_rev else ''}"
             f"{' --quick' if args.quick else ''}` on {platform.machine()} Python {platform.python_version()}, "
             f"load average {start_load:.2f} at the start and {load:.2f} at the end (2 cores shared with other jobs). "
-            f"One fresh interpreter per measurement, the median of {REPEATS} up to {REPEAT_MAX_ROWS:,} rows (one "
-            "above); logs as `Hotrod.txt` (TSV, CRLF, two decimals), its CV and PV repeated.", ""]
+            f"One fresh interpreter per measurement, its CPU time (the load inflates wall times), the median of "
+            f"{REPEATS} up to {REPEAT_MAX_ROWS:,} rows (one above); logs as `Hotrod.txt` (TSV, CRLF, two decimals), "
+            "its CV and PV repeated.", ""]
     if args.old_dir:
-        rev = subprocess.run(["git", "-C", str(args.old_dir), "rev-parse", "--short", "HEAD"], capture_output=True,
-                             text=True, check=False).stdout.strip() or "unknown"
+        rev = args.old_rev or subprocess.run(["git", "-C", str(args.old_dir), "rev-parse", "--short", "HEAD"],
+                                             capture_output=True, text=True, check=False).stdout.strip() or "unknown"
         text += [f"Old code: `{args.old_dir}` at {rev}; new code: this tree.", ""]
-    text += _table(rows, args.old_dir is not None) + [""] + _growth(rows)
+    text += _table(rows, args.old_dir is not None) + [""] + _growth(rows) + _check_differences(rows)
     args.output.parent.mkdir(parents=True, exist_ok=True)
     args.output.write_text("\n".join(text) + "\n", encoding="utf-8")
     print("\n".join(text))
