@@ -300,28 +300,33 @@ def _outcome(run: ChildRun, limit_s, limit_gb) -> str:
 
 
 def _fit_cell(row):
+    """(solver success, MSE, solver seconds and iterations, shooting nodes) from the fit's JSON."""
     out = row["fit_json"]
     if not out:
-        return "—", "—"
+        return "—", "—", "—", "—"
     solver = out.get("solver", {})
     success = "yes" if solver.get("success") else f"NO ({solver.get('status')})"
-    return success, _f(out.get("mse"), ".4f")
+    seconds = solver.get("seconds")
+    ipopt = f"{seconds:.2f} ({solver.get('iterations')} it.)" if isinstance(seconds, (int, float)) else "—"
+    nodes = (out.get("transcription") or {}).get("nodes")
+    return success, _f(out.get("mse"), ".4f"), ipopt, "—" if nodes is None else f"{nodes:,}"
 
 
 def _whole_table(rows, base, limit_s, limit_gb):
     lines = ["| record | N | wall s | CPU s | peak RSS MB | wall / Hot Rod | CPU / Hot Rod | outcome | "
-             "solver success | MSE | read_log s | check_log s | load + checks peak MB |",
-             "|---|---:|---:|---:|---:|---:|---:|---|---|---:|---:|---:|---:|"]
+             "solver success | MSE | solver s (iterations) | shooting nodes | read_log s | check_log s | "
+             "load + checks peak MB |",
+             "|---|---:|---:|---:|---:|---:|---:|---|---|---:|---:|---:|---:|---:|---:|"]
     for r in rows:
         fit, load = r["fit"], r["load"]
         ratio = fit.wall / base.wall if base is not None and base.ok and fit.ok else None
         cpu_ratio = fit.cpu / base.cpu if base is not None and base.ok and fit.ok else None
-        success, mse = _fit_cell(r)
+        success, mse, ipopt, nodes = _fit_cell(r)
         lj = load.json() if load.ok else None
         lines.append(f"| {r['label']} | {r['n']:,} | {fit.wall:.2f} | {fit.cpu:.2f} | {fit.rss_mb:.0f} | "
                      f"{_f(ratio, '.2f')} | {_f(cpu_ratio, '.2f')} | {_outcome(fit, limit_s, limit_gb)} | "
-                     f"{success} | {mse} | {_f(lj and lj['read_s'], '.3f')} | {_f(lj and lj['check_s'], '.3f')} | "
-                     f"{load.rss_mb:.0f} |")
+                     f"{success} | {mse} | {ipopt} | {nodes} | {_f(lj and lj['read_s'], '.3f')} | "
+                     f"{_f(lj and lj['check_s'], '.3f')} | {load.rss_mb:.0f} |")
     return lines
 
 
@@ -431,7 +436,8 @@ def report(rows, *, command, load_start, limit_s, limit_gb, elapsed) -> str:
     lines += _verdicts(rows, base) + [""]
     lines += ["## Whole process: `python -m hotrod_nlp.cli fit LOG --json`", "",
               "Wall and CPU (user + system) of the child, interpreter start and imports included; peak RSS is the "
-              "child's `ru_maxrss`.  `read_log` / `check_log`: the same file read and checked alone in another "
+              "child's `ru_maxrss`.  'solver s' and 'shooting nodes' are the fit's own JSON (`solver.seconds`, "
+              "`transcription.nodes`).  `read_log` / `check_log`: the same file read and checked alone in another "
               "child (their share of the whole).  Python's bytecode cache is on (in a temporary folder, filled by "
               "one untimed Hot Rod run first), as in an installed package; the last row is the Hot Rod again "
               "without it (`PYTHONDONTWRITEBYTECODE=1`, as the development environment runs: every module of "
