@@ -232,3 +232,32 @@ def test_transient_start_with_a_free_initial_state(seed):
     assert r.mse < 1.02 * _floor(p.log, p.pv_true)
     with pytest.raises(OptionError):
         srivc.srivc(p.log, ic="rest")
+
+
+def test_scan_is_the_state_recursion():
+    # the doubling scan that runs every prefilter must equal the recursion it stands for,
+    # s_k = Phi s_(k-1) + c_k, run here sample by sample (the definition; independent of the scan).
+    # Phi: the exact sampled double pole of 1/(p + 0.01)^2 at h = 1 (repeated poles, the instrument's
+    # case) and a 4-state prefilter; tolerance 1e-12 relative: round-off of 11 passes over 1318 samples
+    rng = np.random.default_rng(3)
+    for poly in (np.poly([-0.01, -0.01]), np.convolve(np.poly([-1 / 170, -1 / 41]), np.poly([-1 / 170, -1 / 41]))):
+        d, = srivc._discretise_many([poly], 1.0, 0.3)
+        drive = rng.normal(size=(2, poly.size - 1, 1318))
+        loop = np.zeros_like(drive)
+        state = np.zeros(drive.shape[:2])
+        for k in range(drive.shape[-1]):
+            state = state @ d.Phi.T + drive[..., k]
+            loop[..., k] = state
+        assert srivc._scan(d.Phi, drive) == pytest.approx(loop, rel=1e-12, abs=1e-12 * np.max(np.abs(loop)))
+
+
+def test_prefix_bound_is_below_every_long_delay(hotrod_log):
+    # the delay grid stops on _prefix_bound: a model starting at rest is flat until its delayed input
+    # moves, so no fit at a dead time of m samples or more can have a smaller MSE (an inequality, the
+    # truth here); checked on SRIVC at four dead times beyond the Hot Rod's 20 s, where the bound
+    # rises from 0.2 to 30 (it must never exceed the MSE actually reached)
+    u, pv, h, _ = srivc._signals(hotrod_log)
+    first = srivc._first_response_sample(u, [])
+    for theta in (41.0, 55.0, 70.0, 95.0):
+        bound = srivc._prefix_bound(pv, first, int(theta / h))
+        assert 0.0 < bound <= srivc.srivc_at_delay(hotrod_log, theta).mse
