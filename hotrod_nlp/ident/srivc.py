@@ -181,38 +181,36 @@ def _expm_many(mats) -> list:
     A = np.zeros((len(mats), size, size))
     for j, M in enumerate(mats):
         A[j, :sizes[j], :sizes[j]] = M
+    out = _expm_stack(A)
+    return [out[j, :sizes[j], :sizes[j]] for j in range(len(mats))]
+
+
+def _expm_stack(A: np.ndarray) -> np.ndarray:
+    """The exponential of every matrix of the stack ``A`` (``(k, size, size)``) as :func:`_expm_many`."""
+    size = A.shape[-1]
     norm = float(np.max(np.sum(np.abs(A), axis=2))) if size else 0.0
     s = max(0, int(math.ceil(math.log2(norm / _EXPM_NORM)))) if norm > _EXPM_NORM else 0
     A = A / (2.0 ** s)
     # Paterson-Stockmeyer: sum_k A^k/k! = B_0 + A^4 (B_1 + A^4 (B_2 + A^4 B_3)), B_j the blocks of
     # four terms in I, A, A^2, A^3 (6 products instead of 14)
-    A2 = A @ A
-    powers = np.stack([np.broadcast_to(np.eye(size), A.shape), A, A2, A2 @ A])
-    blocks = np.tensordot(_TAYLOR_BLOCKS, powers, axes=(1, 0))
-    A4 = A2 @ A2
+    powers = np.empty((4,) + A.shape)
+    powers[0] = np.eye(size)
+    powers[1] = A
+    powers[2] = A @ A
+    powers[3] = powers[2] @ A
+    blocks = (_TAYLOR_BLOCKS @ powers.reshape(4, -1)).reshape(powers.shape)
+    A4 = powers[2] @ powers[2]
     out = blocks[3]
     for j in (2, 1, 0):
         out = out @ A4 + blocks[j]
     for _ in range(s):
         out = out @ out
-    return [out[j, :sizes[j], :sizes[j]] for j in range(len(mats))]
+    return out
 
 
 def _expm(M: np.ndarray) -> np.ndarray:
     """Matrix exponential of one small matrix (:func:`_expm_many`)."""
     return _expm_many([np.asarray(M, dtype=float)])[0]
-
-
-def _companion(poly: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """``(F, g)``: controllable canonical form of ``1/poly(p)`` (``poly`` monic, highest power
-    first); the state is ``[f, p f, ..., p^(n-1) f]`` with ``f = v / poly(p)``."""
-    n = poly.size - 1
-    F = np.zeros((n, n))
-    F[:-1, 1:] = np.eye(n - 1)
-    F[-1, :] = -poly[1:][::-1]
-    g = np.zeros(n)
-    g[-1] = 1.0
-    return F, g
 
 
 def _scan(Phi: np.ndarray, drive: np.ndarray) -> np.ndarray:
@@ -270,21 +268,25 @@ def _discretise_many(polys, h: float, phi: float) -> list:
     with the PV linear between samples
     :math:`x_{k+1} = \Phi x_k + (\Gamma_0 - \Gamma_1) y_k + \Gamma_1 y_{k+1}`.
     """
-    mats, shapes = [], []
-    for poly in polys:
-        F, g = _companion(np.asarray(poly, dtype=float))
-        n = F.shape[0]
-        M = np.zeros((n + 2, n + 2))
-        M[:n, :n], M[:n, n], M[n, n + 1] = F * h, g * h, 1.0
-        mats.append(M)
-        for tau in (phi * h, (1.0 - phi) * h):
-            Z = np.zeros((n + 1, n + 1))
-            Z[:n, :n], Z[:n, n] = F * tau, g * tau
-            mats.append(Z)
-        shapes.append((n, g))
-    exps = _expm_many(mats)
+    polys = [np.asarray(poly, dtype=float) for poly in polys]
+    size = max(poly.size for poly in polys) + 1
+    taus = np.array([h, phi * h, (1.0 - phi) * h])[:, None, None]
+    A = np.zeros((3 * len(polys), size, size))
+    for j, poly in enumerate(polys):
+        # [[F, g], [0, 0]] (F the companion: ones above the diagonal, -poly reversed in its last row;
+        # g = e_n) times each tau, zero-padded to one size (see _expm_many), and the FOH's ramp row
+        n = poly.size - 1
+        base = np.zeros((size, size))
+        base[:n, 1:n + 1] = np.eye(n)
+        base[n - 1, :n] = -poly[1:][::-1]
+        A[3 * j: 3 * j + 3] = base * taus
+        A[3 * j, n, n + 1] = 1.0
+    exps = _expm_stack(A)
     out = []
-    for j, (n, g) in enumerate(shapes):
+    for j, poly in enumerate(polys):
+        n = poly.size - 1
+        g = np.zeros(n)
+        g[-1] = 1.0
         E, early, late = exps[3 * j: 3 * j + 3]
         gamma0, gamma1 = E[:n, n], E[:n, n + 1]
         out.append(_Discrete(Phi=E[:n, :n].copy(), foh0=gamma0 - gamma1, foh1=gamma1.copy(),
