@@ -76,6 +76,9 @@ inputs first move, so the spread of the PV over that prefix bounds its MSE from 
 bound grows with the delay (:func:`_prefix_bound`); once the bound at the previous grid delay
 exceeds the best MSE so far, no longer delay can win (the Hot Rod: 5 grid runs instead of 25,
 the same result).  With ``ic="free"`` there is no such bound and every grid delay is run.
+The grid's runs only rank its delays and start the refinement, so they stop at
+:data:`GRID_TOLERANCE`; every refinement run, and a grid run that stays the best, converges to
+:data:`TOLERANCE`.
 
 Closed loop.  With a discrete-time controller the CV depends only on past noise, and with a dead
 time the instrument is uncorrelated with the current noise: SRIVC stays consistent in closed loop
@@ -102,7 +105,7 @@ from hotrod_nlp.errors import OptionError
 from hotrod_nlp.io import require_excitation
 
 __all__ = ["SrivcResult", "srivc", "srivc_at_delay", "continuous_start", "start_values", "choose_start",
-           "MAX_ITERATIONS", "TOLERANCE", "DELAY_GRID_POINTS", "DELAY_REFINE_TOLERANCE", "MAX_DELAY_FRACTION",
+           "MAX_ITERATIONS", "TOLERANCE", "GRID_TOLERANCE", "DELAY_GRID_POINTS", "DELAY_REFINE_TOLERANCE", "MAX_DELAY_FRACTION",
            "START_LAG_FRACTION", "START_LAG_SAMPLES", "STABILITY_MARGIN", "START_PREFERENCE_RATIO", "AUTO_LOAD_DIVISORS",
            "SUPPORTED_MODELS"]
 
@@ -110,6 +113,10 @@ __all__ = ["SrivcResult", "srivc", "srivc_at_delay", "continuous_start", "start_
 MAX_ITERATIONS = 40
 #: Converged when the parameter vector moves less than this (relative, largest component).
 TOLERANCE = 1e-7
+#: ... except the runs of the delay grid, which only rank the grid's dead times and start the
+#: refinement: they stop at this change (their MSE is then within about 1e-8 of the converged one,
+#: as it is stationary at the fixed point); a grid run that stays the best is converged to TOLERANCE
+GRID_TOLERANCE = 1e-4
 #: Dead times of the outer grid (0 .. the maximum, evenly spaced).
 DELAY_GRID_POINTS = 25
 #: The refinement of the dead time (Brent's method) stops when the bracket around the best dead
@@ -519,12 +526,13 @@ def _instrument_drive(weights, w, ic, dd: _Discrete, order) -> tuple:
     return np.concatenate(parts), finish
 
 
-def _iterate(ws: _Workspace, order, dead_time, poly0, max_iter, warm=()) -> _Run:
+def _iterate(ws: _Workspace, order, dead_time, poly0, max_iter, warm=(), tolerance: float = TOLERANCE) -> _Run:
     """SRIVC at one dead time from the prefilter polynomial ``poly0`` (see the module docstring) on
     the signals of ``ws`` (the CV and the load segments' unit steps as inputs; ``ws.free``: the
     record may start in a transient, the initial state's free response is estimated).  ``warm``:
     a converged neighbour's ``_Run.warm``; the first iteration then uses the instrument of that
-    model instead of least squares."""
+    model instead of least squares.  ``tolerance``: the relative parameter change that ends it
+    (:data:`TOLERANCE`; the delay grid's runs stop at :data:`GRID_TOLERANCE`)."""
     m, phi = _split_delay(dead_time, ws.h)
     w = ws.shifted(m)
     poly = np.asarray(poly0, dtype=float)
@@ -565,7 +573,7 @@ def _iterate(ws: _Workspace, order, dead_time, poly0, max_iter, warm=()) -> _Run
         core = theta[:order + 1]
         if theta_old is not None:
             change = np.max(np.abs(core - theta_old) / np.maximum(np.abs(core), 1e-300))
-            if change < TOLERANCE:
+            if change < tolerance:
                 converged = True
                 break
         theta_old = core
@@ -811,11 +819,11 @@ def _srivc(log, order, dead_time_max, load_segment, max_iter, free=False) -> Sri
     start = _start_poly(order, _start_lag(log))
     runs: dict[float, _Run] = {}
 
-    def run_at(theta, poly0, warm=()):
+    def run_at(theta, poly0, warm=(), tolerance=TOLERANCE):
         if theta not in runs:
-            r = _iterate(ws, order, theta, poly0, max_iter, warm)
+            r = _iterate(ws, order, theta, poly0, max_iter, warm, tolerance)
             if not r.converged and not np.array_equal(poly0, start):
-                again = _iterate(ws, order, theta, start, max_iter)
+                again = _iterate(ws, order, theta, start, max_iter, (), tolerance)
                 r = again if again.mse < r.mse else r
             runs[theta] = r
         return runs[theta]
@@ -830,12 +838,18 @@ def _srivc(log, order, dead_time_max, load_segment, max_iter, free=False) -> Sri
             # is flat over the prefix; see _prefix_bound), so neither can this or any longer one;
             # the previous one was run, so the best run's two grid neighbours are known as before
             break
-        r = run_at(float(theta), poly)
+        r = run_at(float(theta), poly, tolerance=GRID_TOLERANCE)
         if np.isfinite(r.mse):
             poly = r.poly
+    coarse = set(runs)                              # the grid's runs, converged to GRID_TOLERANCE
     best = min(runs.values(), key=lambda r: r.mse)
     if np.isfinite(best.mse) and grid.size > 1:
         best = _refine_delay(run_at, runs, grid, best, h)
+    if best.dead_time in coarse and best.converged:
+        # the best is a grid run: converge it to TOLERANCE from where it stopped
+        fine = _iterate(ws, order, best.dead_time, best.poly, max_iter, best.warm)
+        if fine.converged:
+            best = replace(fine, iterations=best.iterations + fine.iterations)
     return replace(_result(best, order, u0, len(runs), top, log, load_segment, starts),
                    ic="free" if free else "steady")
 
