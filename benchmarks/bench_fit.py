@@ -154,6 +154,15 @@ def _warm_up():
     baselines.fit_nelder_mead_odeint(time_, cv, pv, dict(truth, gain=2.2), maxiter=20, restarts=1)
 
 
+#: The CasADi fits compared, side by side: the default (the first), the issue-3 transcription (a node at
+#: every sample, one solve per integer delay) and the Gauss-Newton Hessian (docs/fit.md).
+CASADI_VARIANTS = (
+    ("CasADi multiple shooting", {}),
+    ("CasADi, node every sample, integer-delay search (issue 3)", {"node_spacing": 1, "delay_window": 1}),
+    ("CasADi, Gauss-Newton Hessian", {"hessian": "gauss-newton"}),
+)
+
+
 def run_methods(log, truth, *, repeats, nm_repeats):
     """Every method on one log; rows of dicts."""
     rows = []
@@ -173,16 +182,19 @@ def run_methods(log, truth, *, repeats, nm_repeats):
     ls, t_ls, _ = _timed(lambda: baselines.fit_least_squares_exact(time_, cv, pv, start), repeats)
     rows.append(dict(method="least_squares + exact ZOH", params=ls.params, mse=ls.mse, seconds=t_ls,
                      ok=ls.success, note=f"{ls.nfev} evaluations, status {ls.status}"))
-    cold_began = _clock.perf_counter()
-    shooting.fit(log)                                   # first call builds the NLP for this length
-    cold = _clock.perf_counter() - cold_began
-    fit, t_fit, _ = _timed(lambda: shooting.fit(log), repeats)
-    rows.append(dict(method="CasADi multiple shooting", params=_ordered(fit.params), mse=fit.mse,
-                     seconds=t_fit, ok=bool(fit.success),
-                     note=f"{fit.solver.status}, {fit.solver.attempts} IPOPT solves (integer delays "
-                          f"{', '.join(str(m) for m, *_ in fit.delay_search)}), "
-                          f"{fit.solver.iterations} it., IPOPT {fit.solver.seconds:.3f} s, "
-                          f"first call (NLP build) {cold:.3f} s"))
+    for label, options in CASADI_VARIANTS:
+        cold_began = _clock.perf_counter()
+        shooting.fit(log, **options)                    # first call builds the NLP for this length
+        cold = _clock.perf_counter() - cold_began
+        fit, t_fit, _ = _timed(lambda: shooting.fit(log, **options), repeats)
+        key = fit.problem_key
+        rows.append(dict(method=label, params=_ordered(fit.params), mse=fit.mse,
+                         seconds=t_fit, ok=bool(fit.success),
+                         note=f"{fit.solver.status}, nodes every {key.node_spacing} samples, delay window "
+                              f"{key.delay_window}, {fit.solver.attempts} IPOPT solves (ending at integer delays "
+                              f"{', '.join(str(m) for m, *_ in fit.delay_search)}), "
+                              f"{fit.solver.iterations} it., IPOPT {fit.solver.seconds:.3f} s, "
+                              f"first call (NLP build) {cold:.3f} s"))
     for row in rows:
         row["errors"] = _errors(row["params"], truth, log.sample_period) if truth else None
     return rows, start, start_note
@@ -257,15 +269,17 @@ def _f(x, fmt):
 
 def _method_table(rows, truth, casadi_seconds):
     out = []
+    ls = next((r["seconds"] for r in rows if r["method"].startswith("least_squares")), None)
     if truth:
         out.append("| method | MSE | gain err % | tau1 err % | tau2 err % | dead time err (samples) | ambient err | "
-                   "wall s (median) | time / CasADi | ok | note |")
-        out.append("|---|---|---|---|---|---|---|---|---|---|---|")
+                   "wall s (median) | time / CasADi | time / least_squares | ok | note |")
     else:
-        out.append("| method | MSE | gain | tau1 | tau2 | dead_time | ambient | wall s (median) | time / CasADi | ok | note |")
-        out.append("|---|---|---|---|---|---|---|---|---|---|---|")
+        out.append("| method | MSE | gain | tau1 | tau2 | dead_time | ambient | wall s (median) | time / CasADi | "
+                   "time / least_squares | ok | note |")
+    out.append("|---|---|---|---|---|---|---|---|---|---|---|---|")
     for r in rows:
         ratio = r["seconds"] / casadi_seconds if casadi_seconds else None
+        ls_ratio = r["seconds"] / ls if ls else None
         if truth:
             e = r["errors"] or {}
             cells = [_f(e.get("gain"), "+.2f"), _f(e.get("tau1"), "+.2f"), _f(e.get("tau2"), "+.2f"),
@@ -275,7 +289,8 @@ def _method_table(rows, truth, casadi_seconds):
             cells = [_f(p.get("gain"), ".4f"), _f(p.get("tau1"), ".2f"), _f(p.get("tau2"), ".2f"),
                      _f(p.get("dead_time"), ".3f"), _f(p.get("ambient"), ".3f")]
         out.append(f"| {r['method']} | {r['mse']:.4f} | " + " | ".join(cells)
-                   + f" | {r['seconds']:.4f} | {_f(ratio, '.2f')} | {'yes' if r['ok'] else 'NO'} | {r['note']} |")
+                   + f" | {r['seconds']:.4f} | {_f(ratio, '.2f')} | {_f(ls_ratio, '.1f')} | {'yes' if r['ok'] else 'NO'} "
+                   f"| {r['note']} |")
     return out
 
 
@@ -327,6 +342,7 @@ def main(argv=None) -> int:
         if casadi:
             nm = next(r for r in rows if r["method"].startswith("Nelder"))
             ls = next(r for r in rows if r["method"].startswith("least_squares"))
+            old = next(r for r in rows if "(issue 3)" in r["method"])
             p = casadi["params"]
             hotrod_summary = dict(mse=casadi["mse"], dead_time=p["dead_time"], seconds=casadi["seconds"],
                                   nm_ratio=nm["seconds"] / casadi["seconds"], ls_ratio=ls["seconds"] / casadi["seconds"],
@@ -342,6 +358,10 @@ def main(argv=None) -> int:
                 f"{'met' if hotrod_summary['nm_ratio'] >= 50 else 'NOT met'}.",
                 f"- least_squares + exact ZOH takes {hotrod_summary['ls_ratio']:.2f}x the CasADi time "
                 f"(target: CasADi no slower, ratio >= 1): {'met' if hotrod_summary['ls_ratio'] >= 1 else 'NOT met'}.",
+                f"- issue 13: the CasADi fit takes {1 / hotrod_summary['ls_ratio']:.1f}x the least_squares + exact ZOH "
+                f"time (target <= 3x): {'met' if hotrod_summary['ls_ratio'] >= 1 / 3 else 'NOT met'}; the issue-3 "
+                f"transcription (a node every sample, one solve per integer delay) takes "
+                f"{old['seconds'] / casadi['seconds']:.2f}x the default's time.",
                 "",
             ]
     else:
@@ -389,10 +409,10 @@ def main(argv=None) -> int:
     if HOTROD.is_file():
         log_progress("CLI")
         cli = cli_wall(HOTROD, repeats)
-        verdict = ("met" if cli["median"] < 1.0 else "NOT met") if cli["status"] == 0 else f"FAILED (exit {cli['status']}: {cli['stderr']})"
+        verdict = ("met" if cli["median"] <= 0.3 else "NOT met") if cli["status"] == 0 else f"FAILED (exit {cli['status']}: {cli['stderr']})"
         lines += ["## Whole command, interpreter start included", "",
                   f"`{cli['command']}` as a subprocess: median {cli['median']:.3f} s of "
-                  + ", ".join(f"{s:.3f}" for s in cli["all"]) + f" (target < 1 s): {verdict}.", ""]
+                  + ", ".join(f"{s:.3f}" for s in cli["all"]) + f" (issue-13 target <= 0.3 s): {verdict}.", ""]
 
     lines += [f"Benchmark wall time {(_clock.perf_counter() - began):.0f} s.", ""]
     text = "\n".join(lines).replace("@MACHINE@", _machine())

@@ -704,7 +704,7 @@ class _Solver:
     def __init__(self, prob: ShootingProblem, data: _Data, start: _StartPoint, max_iter: int,
                  stage: "_LoadStage | None" = None):
         self.prob, self.data, self.start, self.stage = prob, data, start, stage
-        self.cold, self.warm = prob.solvers(max_iter)
+        self.cold, self.max_iter = prob.solver(max_iter), max_iter
         if stage is None:
             states = prob.nx * prob.n_nodes
             self.bounds = dict(lbx=np.concatenate([start.lower, [0.0], np.full(states, -np.inf)]),
@@ -725,7 +725,7 @@ class _Solver:
             solver = self.cold
             sol = solver(x0=w_init, p=P, **self.bounds)
         else:
-            solver = self.warm
+            solver = self.prob.solver(self.max_iter, warm=True)
             sol = solver(x0=w_init, lam_x0=duals[0], lam_g0=duals[1], p=P, **self.bounds)
         stats = solver.stats()
         if duals is not None and not stats["success"]:
@@ -801,7 +801,7 @@ def fit(log, model: Model = SOPDT, *, start: Mapping[str, float] | None = None, 
         ic: str = "steady", weights=None, substeps: int | None = None, max_delay_steps: int = 12,
         max_iter: int = DEFAULT_MAX_ITER, search_delay: bool = True, warm: "FitResult | None" = None,
         progress: Callable[[str], None] | None = None, load=None, node_spacing: int | None = None,
-        delay_window: int | None = None) -> FitResult:
+        delay_window: int | None = None, hessian: str = "exact") -> FitResult:
     # long because its docstring documents every option; the body is about 45 lines
     """Fit ``model`` to a log by multiple shooting with a fractional dead time.
 
@@ -847,6 +847,9 @@ def fit(log, model: Model = SOPDT, *, start: Mapping[str, float] | None = None, 
         :data:`DELAY_WINDOW` for a model with ``continuous_delay`` started from its own
         ARX/SRIVC start, else 1; 1 with a load or ``search_delay=False``); the search over windows
         is the safeguard when the optimum lies outside the first.
+    hessian : {"exact", "gauss-newton"}
+        The Hessian IPOPT is given (docs/fit.md, "Transcription and speed"); the optimum is the
+        same, the path to it differs.
 
     Returns
     -------
@@ -858,7 +861,8 @@ def fit(log, model: Model = SOPDT, *, start: Mapping[str, float] | None = None, 
         return _fit_auto_ic(log, model, dict(start=start, hold=hold, weights=weights, substeps=substeps,
                                              max_delay_steps=max_delay_steps, max_iter=max_iter,
                                              search_delay=search_delay, warm=warm, progress=progress,
-                                             node_spacing=node_spacing, delay_window=delay_window), load)
+                                             node_spacing=node_spacing, delay_window=delay_window,
+                                             hessian=hessian), load)
     if ic not in IC_CHOICES:
         raise OptionError(f"unknown initial condition {ic!r}; choose one of {', '.join(IC_CHOICES)}")
     if load is not None and not (isinstance(load, str) and load == "auto"):
@@ -886,7 +890,8 @@ def fit(log, model: Model = SOPDT, *, start: Mapping[str, float] | None = None, 
     if load is not None:
         return _fit_load(log, model, load, pv_map, pv_log, data, values, warm,
                          _Options(hold, ic, substeps, max_iter, max_delay_steps + 1 if search_delay else 1, progress))
-    key = _problem_key(model, n, hold, ic, substeps, lags, h, node_spacing, delay_window if search_delay else 1)
+    key = replace(_problem_key(model, n, hold, ic, substeps, lags, h, node_spacing,
+                               delay_window if search_delay else 1), hessian=hessian)
     prob, window = problem_cache.get(key), key.delay_window
     start_point = _StartPoint.of(model, values, data, substeps, window)
 

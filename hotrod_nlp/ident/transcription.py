@@ -45,7 +45,7 @@ from hotrod_nlp.ident.integrate import delayed_inputs, rk4_piece
 from hotrod_nlp.ident.models import Model
 from hotrod_nlp.ident.separable import Element, SeparableNLP
 
-__all__ = ["HOLDS", "INITIAL_CONDITIONS", "DEFAULT_MAX_ITER", "PROBLEM_CACHE_SIZE", "ShootingProblem", "ProblemKey",
+__all__ = ["HOLDS", "INITIAL_CONDITIONS", "HESSIANS", "DEFAULT_MAX_ITER", "PROBLEM_CACHE_SIZE", "ShootingProblem", "ProblemKey",
            "ProblemCache", "problem_cache", "get_problem", "cached_problems"]
 
 
@@ -93,8 +93,9 @@ _WARM_START_OPTIONS = {"ipopt.warm_start_init_point": "yes", "ipopt.mu_init": 1e
                        "ipopt.warm_start_bound_push": 1e-6, "ipopt.warm_start_mult_bound_push": 1e-6}
 
 
-#: The Hessian the NLP gives IPOPT (:class:`~hotrod_nlp.ident.separable.SeparableNLP`).
-HESSIAN = "exact"
+#: The Hessians the NLP can give IPOPT (:class:`~hotrod_nlp.ident.separable.SeparableNLP`): the
+#: exact Hessian of the Lagrangian (the default), or the Gauss-Newton matrix of the residuals.
+HESSIANS = ("exact", "gauss-newton")
 
 
 def _ipopt_options(n: int, max_iter: int) -> dict:
@@ -143,11 +144,13 @@ class ShootingProblem:
         Whole samples the dead time may move inside one solve (module docstring, "One NLP over
         the delay"): the fraction phi lies in [0, delay_window]; 1 (default) is the fraction of
         one sample.  A problem with a load has a window of 1.
+    hessian : {"exact", "gauss-newton"}
+        The Hessian given to IPOPT (:data:`HESSIANS`).
     """
 
     def __init__(self, model: Model, n: int, *, hold: str = "zoh", ic: str = "steady", substeps: int = 1,
                  max_iter: int = DEFAULT_MAX_ITER, load_segment: int = 0, node_spacing: int = 1,
-                 delay_window: int = 1):
+                 delay_window: int = 1, hessian: str = "exact"):
         if hold not in HOLDS:
             raise OptionError(f"unknown hold {hold!r}; choose one of {', '.join(HOLDS)}")
         if ic not in INITIAL_CONDITIONS:
@@ -158,6 +161,9 @@ class ShootingProblem:
         self.load_segment = int(load_segment)
         self.node_spacing = int(node_spacing)
         self.delay_window = int(delay_window)
+        if hessian not in HESSIANS:
+            raise OptionError(f"unknown Hessian {hessian!r}; choose one of {', '.join(HESSIANS)}")
+        self.hessian = hessian
         for name, value in (("node spacing", self.node_spacing), ("delay window", self.delay_window)):
             if value < 1 or (self.load_segment > 0 and value != 1):
                 raise OptionError(f"{name} {value} needs to be a whole number >= 1 (1 with a load)")
@@ -171,12 +177,12 @@ class ShootingProblem:
         self.n_load = -(-(n - 1) // self.load_segment) if self.load_segment > 0 else 0
         self.nx = len(model.states)
         self.np = len(model.parameters)
-        self._solvers: dict[int, tuple] = {}
+        self._solvers: dict[tuple, ca.Function] = {}
         self._sim_cache: dict[int, ca.Function] = {}
         t_build = _time.perf_counter()
         self._build_interval()
         self._build_nlp()
-        self.solvers(max_iter)
+        self.solver(max_iter)
         self.build_seconds = _time.perf_counter() - t_build
 
     # -- the interval map -------------------------------------------------------------------------
@@ -212,9 +218,11 @@ class ShootingProblem:
     # -- the NLP ----------------------------------------------------------------------------------
     # NLP parameters (data and scales; changing them never rebuilds the NLP), in this order.
     # Entries marked per-sample / per-interval hold one value per sample / interval.
-    # The delayed CV is a window of samples per interval, "u_lag{j}" = u_{k-m-j} for
-    # j = -1 .. delay_window (see _window_names); with a window of 1 they are u_after, u_at, u_before.
-    _PARAMETER_LAYOUT = (("pv", "sample"), ("weight", "sample"), ("u_window", "window"), ("t_start", "interval"),
+    # The delayed CV is one array "u_delayed", A[q] = u_{q-m-W} (W the delay window): interval k
+    # sees u_{k-m-j}, j = -1 .. W, at A[k+W-j], so a shooting interval of L samples reads the L+W+1
+    # contiguous entries from its start (not a window per sample: the data of each element, which
+    # every derivative function gathers again, stay about four numbers per sample).
+    _PARAMETER_LAYOUT = (("pv", "sample"), ("weight", "sample"), ("u_delayed", "delayed"), ("t_start", "interval"),
                          ("h", 1), ("p_scale", "npar"), ("x_offset", 1), ("x_scale", 1),
                          ("u_first", 1), ("pv_first", 1), ("ic_scale", 1))
 
@@ -282,12 +290,9 @@ class ShootingProblem:
 
     def _layout_parameters(self):
         """Positions of each entry of :attr:`_PARAMETER_LAYOUT` in the NLP parameter vector."""
-        sizes = {"sample": self.n, "interval": self.n - 1, "npar": self.np}
+        sizes = {"sample": self.n, "interval": self.n - 1, "npar": self.np, "delayed": self.n + self.delay_window}
         self._layout, pos = {}, 0
-        layout = self._PARAMETER_LAYOUT + (self._LOAD_PARAMETER_LAYOUT if self.n_load else ())
-        layout = sum((tuple((lag, "interval") for lag in self._window_names()) if kind == "window" else ((name, kind),)
-                      for name, kind in layout), ())
-        for name, kind in layout:
+        for name, kind in self._PARAMETER_LAYOUT + (self._LOAD_PARAMETER_LAYOUT if self.n_load else ()):
             size = sizes.get(kind, kind)
             self._layout[name] = (np.arange(pos, pos + size), kind)
             pos += size
@@ -314,10 +319,6 @@ class ShootingProblem:
         idx, _ = self._layout[name]
         return idx[np.asarray(starts)[:, None] + np.arange(length)]
 
-    def _window_names(self):
-        """The per-interval entries of the delayed CV window: u_{k-m-j}, j = -1 .. delay_window."""
-        return tuple(f"u_lag{j}" for j in range(-1, self.delay_window + 1))
-
     def _delayed(self, phi, window):
         """``(fraction, u_before, u_at, u_after)`` of the interval map for the delay (m + phi) h over a
         window of ``window[j + 1]`` = u_{k-m-j} (module docstring, "One NLP over the delay").
@@ -335,34 +336,41 @@ class ShootingProblem:
 
     def _run(self, z_x, p, phi, d_u, d_shared, steps):
         """Scaled states at the ``steps + 1`` samples of a shooting interval from its node's scaled
-        states ``z_x``: the interval map applied sample by sample.  ``d_u`` holds the per-sample
-        rows of the delayed-CV window and of t_start, ``d_shared`` (h, x_offset, x_scale)."""
+        states ``z_x``: the interval map applied sample by sample.  ``d_u`` is ``(A, t)``: the
+        interval's entries of the delayed CV (``steps + W + 1`` from its start, :attr:`_PARAMETER_LAYOUT`)
+        and its samples' times; ``d_shared`` (h, x_offset, x_scale)."""
         h, x_offset, x_scale = d_shared[0], d_shared[1], d_shared[2]
+        delayed, times = d_u
+        W = self.delay_window
         x = x_offset + x_scale * z_x
         states = [z_x]
         for i in range(steps):
-            fraction, u_before, u_at, u_after = self._delayed(phi, [row[i] for row in d_u[:-1]])
-            x = self.F(x, p, fraction, u_before, u_at, u_after, d_u[-1][i], h)
+            window = [delayed[i + W - j] for j in range(-1, W + 1)]
+            fraction, u_before, u_at, u_after = self._delayed(phi, window)
+            x = self.F(x, p, fraction, u_before, u_at, u_after, times[i], h)
             states.append((x - x_offset) / x_scale)
         return states
 
     def _interval_symbols(self, length, steps, with_pv):
         """Symbols of an interval element: z = (p~, phi, x~_node), and d = ([pv, weight,] the
         per-sample inputs and times of ``steps`` samples, h, x_offset, x_scale, p_scale)."""
-        npar, nx, rows = self.np, self.nx, self.delay_window + 3
+        npar, nx = self.np, self.nx
+        n_delayed = steps + self.delay_window + 1 if steps else 0
         z = ca.SX.sym("z", npar + 1 + nx)
         n_pv = 2 * length if with_pv else 0
-        d = ca.SX.sym("d", n_pv + rows * steps + 3 + npar)
-        d_u = [d[n_pv + j * steps: n_pv + (j + 1) * steps] for j in range(rows)]
-        shared = d[n_pv + rows * steps: n_pv + rows * steps + 3]
-        p = z[:npar] * d[n_pv + rows * steps + 3:]
+        n_u = n_delayed + steps
+        d = ca.SX.sym("d", n_pv + n_u + 3 + npar)
+        d_u = (d[n_pv: n_pv + n_delayed], d[n_pv + n_delayed: n_pv + n_u])
+        shared = d[n_pv + n_u: n_pv + n_u + 3]
+        p = z[:npar] * d[n_pv + n_u + 3:]
         return z, d, d_u, shared, p
 
     def _interval_data(self, starts, length, steps, with_pv):
         """The data index rows matching :meth:`_interval_symbols`."""
         count = len(starts)
         rows = [self._span(name, starts, length) for name in ("pv", "weight")] if with_pv else []
-        rows += [self._span(name, starts, steps) for name in self._window_names() + ("t_start",)]
+        if steps:
+            rows += [self._span("u_delayed", starts, steps + self.delay_window + 1), self._span("t_start", starts, steps)]
         return np.hstack(rows + [self._data(count, "h", "x_offset", "x_scale", "p_scale")])
 
     def _residual_elements(self):
@@ -448,7 +456,7 @@ class ShootingProblem:
             ca.Function("continuity_load", [z, d], [(x_end - xk1) / d[6]]),
             np.hstack([np.tile(np.arange(npar), (n - 1, 1)), np.full((n - 1, 1), npar), d_cols[:, None],
                        self._node(k_int), self._node(k_int + 1)]),
-            np.hstack([self._data(n - 1, "u_lag1", "u_lag0", "u_lag-1", "t_start"),
+            np.hstack([self._span("u_delayed", k_int, 3), self._data(n - 1, "t_start"),
                        self._data(n - 1, "h", "x_offset", "x_scale", "p_scale", "load_scale")]),
         )
 
@@ -510,7 +518,7 @@ class ShootingProblem:
         if self.n_ineq:
             constraints.append(self._inequality_element())
         self.n_eq = self.n_ic + nx * (self.n_nodes - 1)
-        self._nlp = SeparableNLP(self.n_w, self.n_P, objectives, constraints, HESSIAN)
+        self._nlp = SeparableNLP(self.n_w, self.n_P, objectives, constraints, self.hessian)
         # For the Gauss-Newton covariance: Jacobians of the equality constraints and of the residuals.
         _, jac_r = self._nlp.stack_and_jacobian(self._residual_elements_gn, n)
         _, jac_eq = self._nlp.stack_and_jacobian(constraints[: (1 if self.n_ic else 0) + len(continuity)], self.n_eq)
@@ -529,12 +537,18 @@ class ShootingProblem:
         ``warm`` starts from a given primal-dual point with a small barrier parameter, for
         re-solves near a known solution (the next integer delay).
         """
-        max_iter = int(max_iter)
-        if max_iter not in self._solvers:
-            options = _ipopt_options(self.n, max_iter)
-            self._solvers[max_iter] = (self._nlp.solver("multiple_shooting", options),
-                                       self._nlp.solver("multiple_shooting_warm", {**options, **_WARM_START_OPTIONS}))
-        return self._solvers[max_iter]
+        return self.solver(max_iter), self.solver(max_iter, warm=True)
+
+    def solver(self, max_iter: int = DEFAULT_MAX_ITER, *, warm: bool = False) -> ca.Function:
+        """IPOPT on this NLP with iteration limit ``max_iter``, cold or warm (:meth:`solvers`), built on
+        first use: each costs about as much as the NLP's own build, and a fit whose first solve
+        finds the dead time never needs the warm one."""
+        key = (int(max_iter), bool(warm))
+        if key not in self._solvers:
+            options = _ipopt_options(self.n, key[0])
+            self._solvers[key] = (self._nlp.solver("multiple_shooting_warm", {**options, **_WARM_START_OPTIONS})
+                                  if warm else self._nlp.solver("multiple_shooting", options))
+        return self._solvers[key]
 
     def gauss_newton_jacobians(self, w, P):
         """Sparse Jacobians, at decision vector ``w`` and NLP parameters ``P``, of the equality
@@ -542,18 +556,19 @@ class ShootingProblem:
         return self._jac_fn(w, P)
 
     # -- data -> NLP parameters ---------------------------------------------------------------------
-    def window_inputs(self, cv: np.ndarray, m: int):
-        """u_{k-m-j} for j = -1 .. delay_window and k = 0..n-2 (the rows of :meth:`_window_names`);
-        before the record the input holds its first value, past its end the last."""
-        k = np.arange(self.n - 1)
-        return [cv[np.clip(k - m - j, 0, self.n - 1)] for j in range(-1, self.delay_window + 1)]
+    def delayed_cv(self, cv: np.ndarray, m: int) -> np.ndarray:
+        """The NLP's delayed CV at integer delay ``m``: A[q] = u_{q-m-W}, q = 0 .. n+W-1 (W the delay
+        window; :attr:`_PARAMETER_LAYOUT`); before the record the input holds its first value, past
+        its end the last."""
+        q = np.arange(self.n + self.delay_window)
+        return cv[np.clip(q - m - self.delay_window, 0, self.n - 1)]
 
     def parameter_vector(self, data, m: int, p_scale: np.ndarray, load_scale: float = 1.0,
                          load_penalty: float = 0.0) -> np.ndarray:
         """The NLP parameters (:attr:`_PARAMETER_LAYOUT`) for ``data`` at integer delay ``m``; for a
         problem with a load, its scale (CV units) and penalty weight too."""
         return np.concatenate([
-            data.pv, data.weight, *self.window_inputs(data.cv, m), data.t_start, [data.h], p_scale,
+            data.pv, data.weight, self.delayed_cv(data.cv, m), data.t_start, [data.h], p_scale,
             [data.x_offset, data.x_scale, data.cv[0], data.pv[0], data.ic_scale],
         ] + ([[load_scale, load_penalty]] if self.n_load else []))
 
@@ -616,6 +631,7 @@ class ProblemKey:
     load_segment: int = 0
     node_spacing: int = 1
     delay_window: int = 1
+    hessian: str = "exact"
 
 
 class ProblemCache:
@@ -647,7 +663,7 @@ class ProblemCache:
             return problem
         problem = ShootingProblem(key.model, key.n, hold=key.hold, ic=key.ic, substeps=key.substeps,
                                   load_segment=key.load_segment, node_spacing=key.node_spacing,
-                                  delay_window=key.delay_window)
+                                  delay_window=key.delay_window, hessian=key.hessian)
         self.built += 1
         self._problems[key] = problem
         while len(self._problems) > self.max_size:
@@ -676,7 +692,7 @@ def get_problem(model: Model, n: int, *, hold="zoh", ic="steady", substeps=1,
     solvers for ``max_iter`` ready."""
     problem = problem_cache.get(ProblemKey(model, n, hold, ic, substeps, load_segment, node_spacing,
                                                  delay_window))
-    problem.solvers(max_iter)
+    problem.solver(max_iter)
     return problem
 
 
