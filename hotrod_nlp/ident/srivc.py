@@ -846,10 +846,13 @@ def _srivc(log, order, dead_time_max, load_segment, max_iter, free=False) -> Sri
     if np.isfinite(best.mse) and grid.size > 1:
         best = _refine_delay(run_at, runs, grid, best, h)
     if best.dead_time in coarse and best.converged:
-        # the best is a grid run: converge it to TOLERANCE from where it stopped
+        # the best is a grid run: converge it to TOLERANCE from where it stopped (if that fails, it
+        # is reported as not converged: ``converged`` always means TOLERANCE)
         fine = _iterate(ws, order, best.dead_time, best.poly, max_iter, best.warm)
-        if fine.converged:
+        if fine.converged or fine.mse < best.mse:
             best = replace(fine, iterations=best.iterations + fine.iterations)
+        else:
+            best = replace(best, converged=False)
     return replace(_result(best, order, u0, len(runs), top, log, load_segment, starts),
                    ic="free" if free else "steady")
 
