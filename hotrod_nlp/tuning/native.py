@@ -36,12 +36,14 @@ Fallback: without a C compiler (``cc`` on the ``PATH``, or ``$CC``), when compil
 The shared library is cached in ``$HOTROD_CACHE`` (default ``$XDG_CACHE_HOME/hotrod_nlp``, else
 ``~/.cache/hotrod_nlp``), named by a hash of the source, the flags and the platform, written to a
 temporary name and renamed into place, so processes that compile it at the same moment (two test
-workers) never load a half-written file; a folder that cannot be written falls back to a
-temporary folder of this process.
+workers) never load a half-written file; at most :data:`MAX_CACHED_LIBRARIES` are kept (the least
+recently used are deleted); a folder that cannot be written falls back to a temporary folder of
+this process, removed when it exits.
 """
 
 from __future__ import annotations
 
+import atexit
 import ctypes
 import hashlib
 import os
@@ -65,6 +67,9 @@ NATIVE_STATES = (1, 2, 3)
 C_FLAGS = ("-O2", "-fPIC", "-shared", "-fno-fast-math", "-ffp-contract=off", "-fno-strict-aliasing")
 #: Seconds a compile may take before the Python loop is used instead.
 COMPILE_TIMEOUT_S = 60
+#: Libraries kept in the cache folder (about 27 kB each; one per nonlinear plant compiled): beyond it the
+#: least recently used are deleted, so a batch of a thousand loops does not fill the disk.
+MAX_CACHED_LIBRARIES = 256
 
 _SOURCE = r"""
 #include <math.h>
@@ -166,6 +171,10 @@ def _build(cc: str, folder: Path, name: str, source: str) -> Path | None:
     folder.mkdir(parents=True, exist_ok=True)
     target = folder / name
     if target.is_file():
+        try:
+            os.utime(target)          # recently used: kept by the pruning below
+        except OSError:
+            pass
         return target
     with tempfile.TemporaryDirectory(dir=folder) as work:
         src = Path(work) / "loop.c"
@@ -179,7 +188,33 @@ def _build(cc: str, folder: Path, name: str, source: str) -> Path | None:
         if done.returncode != 0 or not out.is_file():
             return None
         os.replace(out, target)
+    _prune(folder)
     return target
+
+
+def _prune(folder: Path) -> None:
+    """Delete the least recently used libraries beyond :data:`MAX_CACHED_LIBRARIES` (a process that has one
+    loaded keeps its mapping; a later process compiles it again)."""
+    try:
+        libraries = sorted(folder.glob("closed_loop*.so"), key=lambda f: f.stat().st_mtime)
+    except OSError:
+        return
+    for old in libraries[:max(0, len(libraries) - MAX_CACHED_LIBRARIES)]:
+        try:
+            old.unlink()
+        except OSError:
+            pass
+
+
+_PRIVATE: list = []   # [this process's temporary folder] once made
+
+
+def _private_folder() -> Path:
+    """A temporary folder of this process (the cache folder cannot be written), removed when it exits."""
+    if not _PRIVATE:
+        _PRIVATE.append(Path(tempfile.mkdtemp(prefix="hotrod_nlp_")))
+        atexit.register(shutil.rmtree, str(_PRIVATE[0]), True)
+    return _PRIVATE[0]
 
 
 def _library(stem: str, source: str, symbol: str):
@@ -193,9 +228,9 @@ def _library(stem: str, source: str, symbol: str):
                                     sys.implementation.cache_tag or ""]).encode()).hexdigest()[:16]
     name = f"{stem}_{tag}.so"
     path = None
-    for folder in (_cache_dir(), Path(tempfile.gettempdir()) / f"hotrod_nlp_{os.getpid()}"):
+    for folder in (_cache_dir(), None):
         try:
-            path = _build(cc, folder, name, source)
+            path = _build(cc, _private_folder() if folder is None else folder, name, source)
         except OSError:
             path = None
         if path is not None:
