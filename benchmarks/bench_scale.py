@@ -9,8 +9,8 @@ Run from the repository root::
 For each record, in ONE run so the ratios are side by side on the same (shared) machine:
 
 * **whole process**: ``python -m hotrod_nlp.cli fit LOG --json`` as a child process, its wall
-  time, CPU time (user + system) and peak resident memory (``ru_maxrss`` of that child, from
-  ``os.wait4``), interpreter start and imports included -- what a user waits for;
+  time, CPU time (user + system, from ``os.wait4``) and peak resident memory (the child's own
+  ``VmHWM``, polled from ``/proc``), interpreter start and imports included -- what a user waits for;
 * **ratio** of that wall time to the Hot Rod's (N = 1318) in the same run.  Targets (issue 13):
   N = 86 400 at most 6x the N = 1318 time, and N = 10^6 finishing with peak memory at most 2 GB;
 * **load + checks**: ``read_log`` and ``check_log`` alone in a child (how much of the whole is
@@ -140,7 +140,7 @@ class ChildRun:
     wall, cpu : float
         Seconds from start to exit (or to the stop), and user + system CPU seconds of the child.
     rss_mb : float
-        Peak resident memory of the child, MB (``ru_maxrss``; the last polled value if it was stopped).
+        Peak resident memory of the child, MB: its ``VmHWM`` polled every :data:`POLL_SECONDS` (else ``ru_maxrss``).
     status : int or None
         Exit status; None when the child was stopped.
     stopped : str or None
@@ -177,15 +177,22 @@ class ChildRun:
                 "stopped": self.stopped}
 
 
-def _rss_mb(pid) -> float:
-    """The resident memory of a running process, MB (0 when /proc does not say)."""
+def _memory_mb(pid) -> tuple:
+    """(resident, peak resident) memory of a running process, MB, from /proc (0 where it does not say).
+
+    The peak (``VmHWM``) is the process's own since its ``exec``; ``ru_maxrss`` from ``wait4`` is not:
+    it starts from the parent's resident size at the fork, which is why this process keeps small.
+    """
+    rss = peak = 0.0
     try:
         for line in Path(f"/proc/{pid}/status").read_text().splitlines():
             if line.startswith("VmRSS:"):
-                return float(line.split()[1]) / 1024.0
+                rss = float(line.split()[1]) / 1024.0
+            elif line.startswith("VmHWM:"):
+                peak = float(line.split()[1]) / 1024.0
     except (OSError, ValueError, IndexError):
         pass
-    return 0.0
+    return rss, peak
 
 
 def run_child(argv, *, timeout=TIMEOUT, max_rss_gb=MAX_RSS_GB, cwd=REPO, env=None) -> ChildRun:
@@ -198,12 +205,13 @@ def run_child(argv, *, timeout=TIMEOUT, max_rss_gb=MAX_RSS_GB, cwd=REPO, env=Non
         began = _clock.perf_counter()
         child = subprocess.Popen(argv, stdout=out, stderr=err, env=CHILD_ENVIRONMENT if env is None else env,
                                  cwd=cwd)
-        stopped, polled = None, 0.0
+        stopped, polled, peak = None, 0.0, 0.0
         while True:
             pid, status, usage = os.wait4(child.pid, os.WNOHANG)
             if pid:
                 break
-            polled = max(polled, _rss_mb(child.pid))
+            rss, hwm = _memory_mb(child.pid)
+            polled, peak = max(polled, rss), max(peak, hwm)
             if _clock.perf_counter() - began > timeout:
                 stopped = "timeout"
             elif polled > 1024.0 * max_rss_gb:
@@ -217,7 +225,9 @@ def run_child(argv, *, timeout=TIMEOUT, max_rss_gb=MAX_RSS_GB, cwd=REPO, env=Non
         child.returncode = os.waitstatus_to_exitcode(status)  # reaped here: keep Popen from waiting again
         out.seek(0)
         err.seek(0)
-        rss = max(usage.ru_maxrss / 1024.0, polled)
+        # the polled peak where there is one (it misses at most the last poll interval); else ru_maxrss,
+        # which is at least this process's own size at the fork (see _memory_mb)
+        rss = max(peak, polled) if peak > 0 else usage.ru_maxrss / 1024.0
         return ChildRun(wall=wall, cpu=usage.ru_utime + usage.ru_stime, rss_mb=rss,
                         status=None if stopped else child.returncode, stopped=stopped,
                         stdout=out.read().decode("utf-8", "replace"), stderr=err.read().decode("utf-8", "replace"))
@@ -240,19 +250,28 @@ def _errors(params, truth):
             "tau2": 100.0 * (p["tau2"] / t["tau2"] - 1.0), "dead_time": p["dead_time"] - t["dead_time"]}
 
 
+# Writes one generated log (argv: N, path) and prints its truth: run in a child, so that this process
+# stays small (a child's ru_maxrss starts from its parent's resident size at the fork).
+_WRITE_CHILD = r"""
+import json, sys
+from problems.sopdt import sopdt_problem_of_length, write_hotrod_text
+problem = sopdt_problem_of_length(int(sys.argv[1]))
+write_hotrod_text(sys.argv[2], problem)
+print(json.dumps({k: problem.truth[k] for k in ("gain", "tau1", "tau2", "dead_time", "ambient")}))
+"""
+
+
 def _records(sizes, folder):
     """(label, path, n, truth or None) of the Hot Rod (when present) and of each generated length."""
-    from problems.sopdt import sopdt_problem_of_length, write_hotrod_text
-
     records = []
     if HOTROD.is_file():
         records.append(("Hot Rod", HOTROD, 1318, None))
     for n in sizes:
-        problem = sopdt_problem_of_length(int(n))
-        path = write_hotrod_text(Path(folder) / f"sopdt_n{n}.txt", problem)
-        truth = {k: problem.truth[k] for k in PARAMETERS}
-        records.append((f"generated N = {n:,}", Path(path), int(n), truth))
-        del problem
+        path = Path(folder) / f"sopdt_n{n}.txt"
+        done = run_child([sys.executable, "-c", _WRITE_CHILD, str(int(n)), str(path)], timeout=TIMEOUT)
+        if not done.ok:
+            raise RuntimeError(f"could not write the N = {n} log: {done.summary()}: {done.stderr[-400:]}")
+        records.append((f"generated N = {n:,}", path, int(n), done.json()))
     return records
 
 
@@ -436,22 +455,24 @@ def report(rows, *, command, load_start, limit_s, limit_gb, elapsed) -> str:
     lines += _verdicts(rows, base) + [""]
     lines += ["## Whole process: `python -m hotrod_nlp.cli fit LOG --json`", "",
               "Wall and CPU (user + system) of the child, interpreter start and imports included; peak RSS is the "
-              "child's `ru_maxrss`.  'solver s' and 'shooting nodes' are the fit's own JSON (`solver.seconds`, "
-              "`transcription.nodes`).  `read_log` / `check_log`: the same file read and checked alone in another "
-              "child (their share of the whole).  Python's bytecode cache is on (in a temporary folder, filled by "
+              "child's own high-water mark (`VmHWM` polled from /proc every 0.05 s; `ru_maxrss` would include this "
+              "process's size at the fork).  'solver s' and 'shooting nodes' are the fit's own JSON "
+              "(`solver.seconds`, `transcription.nodes`).  `read_log` / `check_log`: the same file read and "
+              "checked alone in another child (their share of the whole).  Python's bytecode cache is on (in a temporary folder, filled by "
               "one untimed Hot Rod run first), as in an installed package; the last row is the Hot Rod again "
               "without it (`PYTHONDONTWRITEBYTECODE=1`, as the development environment runs: every module of "
               "hotrod_nlp compiled from source at start-up).", ""]
     lines += _whole_table(rows, base, limit_s, limit_gb) + [""]
     lines += ["## Beside the `least_squares` + exact ZOH baseline", "",
               "`benchmarks.baselines.fit_least_squares_exact(time, cv, pv, start)` on the same data in its own "
-              "child, started from `search_arx(log).best.continuous_start()` as `benchmarks/bench_fit.py` starts it (on "
-              f"the first {ARX_START_SAMPLES:,} samples of a longer record: the ARX search grows faster than the "
-              "record, and only the optimiser is the baseline's cost); "
-              "'least_squares s' times the optimiser alone, warm (its second call in the child, as bench_fit's "
-              "medians) and first call (its first-use costs included; importing scipy.optimize is timed apart), "
-              "'ARX start s' the start, 'baseline child wall s' the whole child (interpreter, reading, ARX, two fits).  The ratio compares the whole `hotrod fit` "
-              "process with the warm optimiser alone: the issue's 'least_squares + exact ZOH' reference.", ""]
+              "child, started from `search_arx(log).best.continuous_start()` as `benchmarks/bench_fit.py` starts "
+              f"it (on the first {ARX_START_SAMPLES:,} samples of a longer record: the ARX search grows faster than "
+              "the record, and only the optimiser is the baseline's cost); 'least_squares s' times the optimiser "
+              "alone, warm (its second call in the child, as bench_fit's medians) and first call (its first-use "
+              "costs included; importing scipy.optimize is timed apart), 'ARX start s' the start, 'baseline child "
+              "wall s' the whole child (interpreter, reading, ARX, two fits).  The ratio compares the whole "
+              "`hotrod fit` process with the warm optimiser alone: the issue's 'least_squares + exact ZOH' "
+              "reference.", ""]
     lines += _baseline_table(rows, limit_s, limit_gb) + [""]
     lines += ["## Accuracy against the generated truth", "",
               "Estimate minus truth: % for gain and the time constants, seconds for the dead time (tau1 >= tau2 "
