@@ -458,8 +458,9 @@ def report(rows, *, command, load_start, limit_s, limit_gb, elapsed) -> str:
               "child's own high-water mark (`VmHWM` polled from /proc every 0.05 s; `ru_maxrss` would include this "
               "process's size at the fork).  'solver s' and 'shooting nodes' are the fit's own JSON "
               "(`solver.seconds`, `transcription.nodes`).  `read_log` / `check_log`: the same file read and "
-              "checked alone in another child (their share of the whole).  Python's bytecode cache is on (in a temporary folder, filled by "
-              "one untimed Hot Rod run first), as in an installed package; the last row is the Hot Rod again "
+              "checked alone in another child (their share of the whole).  Python's bytecode cache is on (in a "
+              "temporary folder, filled by one untimed Hot Rod run first), as in an installed package; the last "
+              "row is the Hot Rod again "
               "without it (`PYTHONDONTWRITEBYTECODE=1`, as the development environment runs: every module of "
               "hotrod_nlp compiled from source at start-up).", ""]
     lines += _whole_table(rows, base, limit_s, limit_gb) + [""]
