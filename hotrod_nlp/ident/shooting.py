@@ -104,6 +104,7 @@ __all__ = [
     "NODES_PER_LAG",
     "MAX_NODE_SPACING",
     "DELAY_WINDOW",
+    "default_delay_window",
 ]
 
 
@@ -666,6 +667,12 @@ def node_spacing_for(lags, h: float, substeps: int = 1) -> int:
     return int(min(MAX_NODE_SPACING, 2 ** int(math.floor(math.log2(samples)))))
 
 
+def default_delay_window(model: Model) -> int:
+    """Whole samples one solve's dead time may span for ``model``: :data:`DELAY_WINDOW` for a
+    model with ``continuous_delay``, else 1 (docs/fit.md, "One NLP over the delay")."""
+    return DELAY_WINDOW if model.continuous_delay else 1
+
+
 def _split_delay(phi: float, window: int) -> tuple:
     """``(whole samples, fraction)`` of a delay window's ``phi`` in [0, window]: the fraction in
     [0, 1], at 1 only on the window's top."""
@@ -844,8 +851,8 @@ def fit(log, model: Model = SOPDT, *, start: Mapping[str, float] | None = None, 
         at every sample with a load).  Every sample is fitted whatever the spacing.
     delay_window : int, optional
         Whole samples the dead time may move within one IPOPT solve (default
-        :data:`DELAY_WINDOW` for a model with ``continuous_delay`` started from its own
-        ARX/SRIVC start, else 1; 1 with a load or ``search_delay=False``); the search over windows
+        :func:`default_delay_window` when the fit makes its own start (no ``start``, no ``warm``),
+        else 1; 1 with a load or ``search_delay=False``); the search over windows
         is the safeguard when the optimum lies outside the first.
     hessian : {"exact", "gauss-newton"}
         The Hessian IPOPT is given (docs/fit.md, "Transcription and speed"); the optimum is the
@@ -877,8 +884,10 @@ def fit(log, model: Model = SOPDT, *, start: Mapping[str, float] | None = None, 
     if pv_map is not None:
         log, data, start, warm = _normalised(pv_map, log, model, weights, start, warm)
     if delay_window is None and not (start is None and warm is None):
-        # a given start or warm start may be far from the data (another CV transform, another
-        # fold): the integer search from it is the robust path (docs/fit.md)
+        # a given start may be far from these data (a start from a fit on another CV transform:
+        # measured on a backlash search, where a window let the dead time run off to a worse
+        # optimum): the integer search from it is the robust path; a caller whose start is close
+        # asks for the window (default_delay_window, docs/fit.md)
         delay_window = 1
     if start is None:
         start = warm.params if warm is not None else _arx_start(log, model, ic=ic, load=load)
@@ -925,7 +934,7 @@ def _problem_key(model, n, hold, ic, substeps, lags, h, node_spacing, delay_wind
     if node_spacing is None:
         node_spacing = node_spacing_for(lags, h, substeps)
     if delay_window is None:
-        delay_window = DELAY_WINDOW if model.continuous_delay else 1
+        delay_window = default_delay_window(model)
     return ProblemKey(model, n, hold, ic, substeps, node_spacing=int(node_spacing), delay_window=int(delay_window))
 
 
