@@ -233,7 +233,12 @@ def test_report_cli_prints_path_and_progress(step_log_file, tmp_path, capsys):
     assert p.sections == list(SECTIONS)
 
 
+@pytest.mark.slow
 def test_report_cli_quiet_is_silent(step_log_file, tmp_path, capsys):
+    """Slow (a third run of the report pipeline on the step log, ~3 s of CPU).  Covered by default:
+    test_demo.py::test_demo_exits_zero_quietly (``hotrod demo --quiet``: the same run_report and progress
+    writer, exit 0 and nothing on stderr) and test_report_cli_json_and_markdown (``hotrod report --json``
+    implies no progress: stderr empty, exit 0)."""
     code = main(["report", str(step_log_file), "-o", str(tmp_path / "q"), "--no-diagnose", "--quiet",
                  "--no-validation"])
     captured = capsys.readouterr()
