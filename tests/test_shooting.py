@@ -518,3 +518,15 @@ def test_record_short_and_integrating_like_follow_their_definitions():
     assert "integrating_like" in ids({**base, "tau1": 1.01 * LAG_BEYOND_RECORD * 999, "tau2": 5.0})
     assert "integrating_like" not in ids({**base, "tau1": 0.99 * LAG_BEYOND_RECORD * 999, "tau2": 5.0})
     assert SETTLE_FACTOR == 3.0
+
+
+@pytest.mark.parametrize("a", [1e-3, 0.5, 0.99, 0.99999])
+def test_first_order_lag_is_the_recursion(a):
+    # the blocked closed form of the starts' first-order lag against the recursion itself, run sample
+    # by sample (y_k = a y_k-1 + (1 - a) x_k from rest at x_0); tolerance: round-off over 3000 samples
+    x = 50 + np.cumsum(np.random.default_rng(3).normal(size=3000))
+    y, level = np.empty_like(x), x[0]
+    for k, xk in enumerate(x):
+        level = a * level + (1 - a) * xk
+        y[k] = level
+    assert np.max(np.abs(shooting._first_order_lag(x, a) - y)) <= 1e-12 * np.max(np.abs(y))

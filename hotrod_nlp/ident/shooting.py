@@ -535,22 +535,41 @@ def _arx_shape_for(model: Model, start: dict) -> dict:
     return start
 
 
+#: :func:`_first_order_lag` scales each block of samples by at most exp(LAG_BLOCK_EXPONENT).
+LAG_BLOCK_EXPONENT = 30.0
+
+
+def _first_order_lag(x, a: float) -> np.ndarray:
+    r"""The discrete first-order lag :math:`y_k = a\,y_{k-1} + (1-a)\,x_k` from rest at the first
+    input (:math:`y_{-1} = x_0`), vectorised in blocks.
+
+    Within a block of B samples from the level :math:`y_{s-1}`,
+    :math:`y_{s+j} = a^{j+1}\,(y_{s-1} + (1-a)\sum_{i\le j} a^{-(i+1)} x_{s+i})`: a cumulative
+    sum, with B chosen so that :math:`a^{-B} \le e^{30}` keeps it well inside float64 (numpy
+    only: scipy.signal's lfilter costs a second of start-up to import)."""
+    x = np.asarray(x, float)
+    y = np.empty_like(x)
+    block = int(max(1, min(x.size, LAG_BLOCK_EXPONENT / max(-math.log(a), 1e-300)))) if 0 < a < 1 else 1
+    level = x[0]
+    for s in range(0, x.size, block):
+        seg = x[s:s + block]
+        powers = a ** np.arange(1, seg.size + 1)
+        y[s:s + seg.size] = powers * (level + (1 - a) * np.cumsum(seg / powers))
+        level = y[s + seg.size - 1]
+    return y
+
+
 def _crude_start(log, gain_sign: float = 1.0) -> dict:
     """A start when the ARX search finds nothing physical: lags from the record length, gain and
     ambient by least squares on the CV passed through those lags (a gain of the wrong sign
     ``gain_sign`` starts at ``gain_sign``)."""
-    # Imported here, not at the top: scipy.signal costs more start-up than a whole `hotrod fit`
-    # needs otherwise, and this path runs only on logs without a physical ARX model.
-    from scipy.signal import lfilter
-
     time_, cv, pv = np.asarray(log.time, float), np.asarray(log.cv, float), np.asarray(log.pv, float)
     h = float(log.sample_period)
     tau_sum = max(_CRUDE_LAG_FRACTION * (time_[-1] - time_[0]), _CRUDE_MIN_LAG_SAMPLES * h)
     tau1, tau2 = _CRUDE_SLOW_SHARE * tau_sum, (1 - _CRUDE_SLOW_SHARE) * tau_sum
     filtered = cv
     for tau in (tau1, tau2):
-        a = math.exp(-h / tau)
-        filtered = lfilter([1 - a], [1, -a], filtered, zi=[a * filtered[0]])[0]
+        filtered = _first_order_lag(filtered, math.exp(-h / tau))
     A = np.column_stack([filtered, np.ones_like(filtered)])
     gain, ambient = np.linalg.lstsq(A, pv, rcond=None)[0]
     return {"gain": float(gain) if gain * gain_sign > 0 else gain_sign, "tau1": tau1, "tau2": tau2,
@@ -577,9 +596,6 @@ def _integrating_start(log) -> dict:
     best one's (K, tau, u_b, d h) is the start.  This is the simulation error of the model
     itself, on a grid, so it needs no ARX model and works for either sign of K.
     """
-    # Imported here, not at the top: scipy.signal costs start-up that a lag model's fit never needs.
-    from scipy.signal import lfilter
-
     time_, cv, pv = np.asarray(log.time, float), np.asarray(log.cv, float), np.asarray(log.pv, float)
     n, h = len(pv), float(log.sample_period)
     t = time_ - time_[0]
@@ -587,8 +603,7 @@ def _integrating_start(log) -> dict:
     delays = np.unique(np.round(np.linspace(0, _integer_delay_cap(cv, n), _INTEGRATING_START_DELAYS)).astype(int))
     best = None
     for tau in taus:
-        a = math.exp(-h / tau)
-        lagged = lfilter([1 - a], [1, -a], cv, zi=[a * cv[0]])[0]
+        lagged = _first_order_lag(cv, math.exp(-h / tau))
         for d in delays:
             delayed = np.concatenate([np.full(d, cv[0]), lagged[:n - d]])
             integral = h * np.concatenate([[0.0], np.cumsum(delayed[:-1])])
