@@ -85,9 +85,19 @@ def new_figure(kind, nrows=1, ncols=1, **kw):
 
 
 def png_bytes(fig) -> tuple[bytes, int, int]:
-    """``(png, width, height)`` of a figure made by :func:`new_figure` (pixels, no metadata)."""
+    """``(png, width, height)`` of a figure made by :func:`new_figure` (pixels, no metadata).
+
+    One draw of the canvas, then the RGBA buffer written as PNG exactly as ``savefig(format="png")``
+    writes it (``matplotlib.image.imsave`` with the figure's DPI): with a layout engine ``savefig``
+    draws twice, once to lay the figure out with rendering disabled and once to render, where one
+    draw does both.  The same bytes (checked on every figure of the Hot Rod report) for about a fifth
+    less CPU per report.  No ``bbox_inches="tight"``: the pixel size stays the figure size x DPI.
+    """
+    # lazy: matplotlib is heavy; it is loaded by the time a figure is drawn (new_figure)
+    from matplotlib.image import imsave
+
+    fig.canvas.draw()
     buf = io.BytesIO()
-    # no bbox_inches="tight": the pixel size must stay the figure size x DPI
-    fig.savefig(buf, format="png", dpi=DPI, metadata={"Software": None})
+    imsave(buf, fig.canvas.buffer_rgba(), format="png", origin="upper", dpi=fig.dpi, metadata={"Software": None})
     w, h = fig.canvas.get_width_height()
     return buf.getvalue(), int(w), int(h)
