@@ -26,11 +26,13 @@ LAYERS = ("errors", "io", "ident", "diagnosis", "tuning", "experiment", "workflo
 #: - matplotlib: seconds to import; only the report draws;
 #: - dask: the optional extra of the batch;
 #: - cvxpy: about a second; only the constrained ARX fallback solves with it;
-#: - scipy.signal: 0.4-0.7 s (it pulls in scipy.stats and scipy.optimize); only the fit's start filters with it;
 #: - openpyxl: the optional extra; only an .xlsx log needs it;
-#: - importlib.metadata: 19 ms of the fit path (it pulls in email and zipfile) for the version of an optional
+#: - importlib.metadata: 19-28 ms of the fit path (it pulls in email and zipfile) for the version of an optional
 #:   solver in one message (issue 13, measured with ``python -X importtime``).
-LAZY_ALLOWED = ("matplotlib", "dask", "cvxpy", "scipy.signal", "openpyxl", "importlib.metadata")
+#: scipy.signal is no longer on the list: it cost 1.1 s of the 1.35 s of imports of ``hotrod fit`` (issue 13,
+#: importtime), and the fit's filters are numpy now (srivc afebb79, the fit's starts c6d0446); a function that
+#: imports it again fails here rather than slowing every fit down.
+LAZY_ALLOWED = ("matplotlib", "dask", "cvxpy", "openpyxl", "importlib.metadata")
 #: What ``hotrod fit`` may import before it runs (its parser built): the io and ident layers, the data checks
 #: and their noise estimator, the record-filling rule of the workflows, and no other verb's module.  The
 #: report, tuning, experiment and diagnosis layers and the heavy third-party packages must stay out: each
