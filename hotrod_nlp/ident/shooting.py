@@ -356,6 +356,7 @@ class FitResult:
     units: dict = field(default_factory=dict)
     problem_key: ProblemKey | None = field(default=None, repr=False)
     load: LoadEstimate | None = None
+    delay_window: int = 1
 
     @property
     def success(self) -> bool:
@@ -406,7 +407,7 @@ class FitResult:
         }
         if self.problem_key is not None:
             key = self.problem_key
-            doc["transcription"] = {"node_spacing": key.node_spacing, "delay_window": key.delay_window,
+            doc["transcription"] = {"node_spacing": key.node_spacing, "delay_window": self.delay_window,
                                     "nodes": -(-(self.n - 1) // key.node_spacing) + 1}
         if self.load is not None:
             doc["load"] = self.load.to_dict()
@@ -691,7 +692,7 @@ def default_delay_window(model: Model) -> int:
 def _split_delay(phi: float, window: int) -> tuple:
     """``(whole samples, fraction)`` of a delay window's ``phi`` in [0, window]: the fraction in
     [0, 1], at 1 only on the window's top."""
-    whole = int(min(math.floor(float(phi)), window - 1))
+    whole = int(min(max(math.floor(float(phi)), 0), window - 1))
     return whole, float(phi) - whole
 
 
@@ -724,13 +725,14 @@ class _Solver:
     """IPOPT solves of one fit: data, scales and bounds fixed; integer delay and start point vary."""
 
     def __init__(self, prob: ShootingProblem, data: _Data, start: _StartPoint, max_iter: int,
-                 stage: "_LoadStage | None" = None):
-        self.prob, self.data, self.start, self.stage = prob, data, start, stage
+                 stage: "_LoadStage | None" = None, window: int = 1):
+        # the solves' delay window: at most the NLP's (whose data hold that many samples more)
+        self.prob, self.data, self.start, self.stage, self.window = prob, data, start, stage, int(window)
         self.cold, self.max_iter = prob.solver(max_iter), max_iter
         if stage is None:
             states = prob.nx * prob.n_nodes
             self.bounds = dict(lbx=np.concatenate([start.lower, [0.0], np.full(states, -np.inf)]),
-                               ubx=np.concatenate([start.upper, [float(prob.delay_window)], np.full(states, np.inf)]),
+                               ubx=np.concatenate([start.upper, [float(self.window)], np.full(states, np.inf)]),
                                lbg=np.concatenate([np.zeros(prob.n_eq), np.zeros(prob.n_ineq)]),
                                ubg=np.concatenate([np.zeros(prob.n_eq), np.full(prob.n_ineq, np.inf)]))
         else:
@@ -776,7 +778,7 @@ def _search_integer_delay(solver: _Solver, m: int, w0, phi_start, m_cap: int, ro
     and the steps are W samples: the search is then the safeguard for an optimum outside the
     first window.
     """
-    i_phi, width = solver.prob.np, solver.prob.delay_window
+    i_phi, width = solver.prob.np, solver.window
     tried: dict[int, _Solution] = {}
     solves = 0
     lo, hi = 0, m_cap       # the optimum's integer part lies in [lo, hi]
@@ -866,8 +868,7 @@ def fit(log, model: Model = SOPDT, *, start: Mapping[str, float] | None = None, 
         at every sample with a load).  Every sample is fitted whatever the spacing.
     delay_window : int, optional
         Whole samples the dead time may move within one IPOPT solve (default
-        :func:`default_delay_window` when the fit makes its own start (no ``start``, no ``warm``),
-        else 1; 1 with a load or ``search_delay=False``); the search over windows
+        :func:`default_delay_window`; 1 with a load or ``search_delay=False``); the search over windows
         is the safeguard when the optimum lies outside the first.
     hessian : {"exact", "gauss-newton"}
         The Hessian IPOPT is given (docs/fit.md, "Transcription and speed"); the optimum is the
@@ -898,12 +899,6 @@ def fit(log, model: Model = SOPDT, *, start: Mapping[str, float] | None = None, 
     pv_map, pv_log = PvMap.of(model, data.pv), data.pv
     if pv_map is not None:
         log, data, start, warm = _normalised(pv_map, log, model, weights, start, warm)
-    if delay_window is None and not (start is None and warm is None):
-        # a given start may be far from these data (a start from a fit on another CV transform:
-        # measured on a backlash search, where a window let the dead time run off to a worse
-        # optimum): the integer search from it is the robust path; a caller whose start is close
-        # asks for the window (default_delay_window, docs/fit.md)
-        delay_window = 1
     if start is None:
         start = warm.params if warm is not None else _arx_start(log, model, ic=ic, load=load)
     values = model.start_values(start)
@@ -914,9 +909,16 @@ def fit(log, model: Model = SOPDT, *, start: Mapping[str, float] | None = None, 
     if load is not None:
         return _fit_load(log, model, load, pv_map, pv_log, data, values, warm,
                          _Options(hold, ic, substeps, max_iter, max_delay_steps + 1 if search_delay else 1, progress))
+    if delay_window is None:
+        delay_window = default_delay_window(model)
+    window = int(delay_window) if search_delay else 1
+    if warm is not None and node_spacing is None and warm.problem_key is not None:
+        node_spacing = warm.problem_key.node_spacing    # the warm fit's NLP shape: no new build
+    # the NLP holds the model's whole window whatever this fit's: a fit with a smaller window (a
+    # given start, a validation fold) re-solves the same NLP with the fraction bounded by its own
     key = replace(_problem_key(model, n, hold, ic, substeps, lags, h, node_spacing,
-                               delay_window if search_delay else 1), hessian=hessian)
-    prob, window = problem_cache.get(key), key.delay_window
+                               max(window, default_delay_window(model))), hessian=hessian)
+    prob = problem_cache.get(key)
     start_point = _StartPoint.of(model, values, data, substeps, window)
 
     t_solve = _time.perf_counter()
@@ -928,8 +930,8 @@ def fit(log, model: Model = SOPDT, *, start: Mapping[str, float] | None = None, 
     else:
         w0 = _initial_guess(prob, data, start_point, phi_start, m)
     best, best_m, info, tried = _solve(prob, data, start_point, max_iter, m, w0, phi_start,
-                                       max_delay_steps + 1 if search_delay else 1, progress, t_solve)
-    return _make_result(prob, key, data, log, best, best_m, start_point, info, tried, pv_map, pv_log)
+                                       max_delay_steps + 1 if search_delay else 1, progress, t_solve, window=window)
+    return _make_result(prob, key, data, log, best, best_m, start_point, info, tried, pv_map, pv_log, window=window)
 
 
 def _normalised(pv_map: PvMap, log, model, weights, start, warm) -> tuple:
@@ -943,20 +945,19 @@ def _normalised(pv_map: PvMap, log, model, weights, start, warm) -> tuple:
     return log, data, start, warm
 
 
-def _problem_key(model, n, hold, ic, substeps, lags, h, node_spacing, delay_window) -> ProblemKey:
-    """The NLP of a fit without a load: its node spacing (default from the lags) and delay window
-    (default :data:`DELAY_WINDOW` for a model with ``continuous_delay``, else 1)."""
+def _problem_key(model, n, hold, ic, substeps, lags, h, node_spacing, delay_window: int) -> ProblemKey:
+    """The NLP of a fit without a load: its node spacing (default from the lags) and the delay window
+    its data hold."""
     if node_spacing is None:
         node_spacing = node_spacing_for(lags, h, substeps)
-    if delay_window is None:
-        delay_window = default_delay_window(model)
     return ProblemKey(model, n, hold, ic, substeps, node_spacing=int(node_spacing), delay_window=int(delay_window))
 
 
-def _solve(prob, data, start_point, max_iter, m, w0, phi_start, rounds, progress, t_solve, stage=None):
-    """``(best solution, its integer delay, SolverInfo, every solution by delay)``: the integer-delay
-    search from ``w0`` at ``m`` (with a load ``stage``: that stage's weight and bounds)."""
-    solver = _Solver(prob, data, start_point, max_iter, stage)
+def _solve(prob, data, start_point, max_iter, m, w0, phi_start, rounds, progress, t_solve, stage=None, window=1):
+    """``(best solution, its window's first integer delay, SolverInfo, every solution by that delay)``:
+    the integer-delay search from ``w0`` at ``m`` over delay windows of ``window`` samples (with a load
+    ``stage``: that stage's weight and bounds)."""
+    solver = _Solver(prob, data, start_point, max_iter, stage, window)
     m_cap = _integer_delay_cap(data.cv, prob.n)
     tried, solves = _search_integer_delay(solver, min(m, m_cap), w0, phi_start, m_cap, rounds, progress)
     # best over everything tried (the cost is continuous across integer steps)
@@ -1403,17 +1404,18 @@ def _covariance(prob, data, w, P, p_scale, at_bound, phi_at_bound, resid, mask, 
 
 
 def _make_result(prob, key, data, log, best: _Solution, m, start: _StartPoint, info, tried,
-                 pv_map: PvMap | None = None, pv_log=None, stage=None) -> FitResult:
-    """The :class:`FitResult` of the solution ``best`` at integer delay ``m``; with ``pv_map`` the
-    solution is in normalised PV units, and the result in the log's (its PV ``pv_log``)."""
+                 pv_map: PvMap | None = None, pv_log=None, stage=None, window: int = 1) -> FitResult:
+    """The :class:`FitResult` of the solution ``best`` of the delay window of ``window`` samples from
+    integer delay ``m``; with ``pv_map`` the solution is in normalised PV units, and the result in
+    the log's (its PV ``pv_log``)."""
     model, n, nx, npar = prob.model, prob.n, prob.nx, prob.np
     names = model.parameter_names
     w = best.w
     p_tilde, phi = w[:npar], float(w[npar])
     pvec = p_tilde * start.p_scale
     # the solve's window starts at m; its whole samples of phi are integer delay, the rest fraction
-    whole, fraction = _split_delay(phi, prob.delay_window)
-    covered = frozenset(k + j for k in tried for j in range(prob.delay_window))
+    whole, fraction = _split_delay(phi, window)
+    covered = frozenset(k + j for k in tried for j in range(window))
     X = data.x_offset + data.x_scale * prob.states_of(w, best.P)
     fitted = prob.output(X, pvec)
     resid = data.pv - fitted
@@ -1440,8 +1442,8 @@ def _make_result(prob, key, data, log, best: _Solution, m, start: _StartPoint, i
         early=(early_residual_test(resid, data.weight, cov.sigma,
                                    params[DEAD_TIME] + sum(params[k] for k in model.lag_names), data.h)
                if prob.ic == "steady" else None)))
-    search = tuple(sorted((k + _split_delay(v.w[npar], prob.delay_window)[0], v.cost,
-                           _split_delay(v.w[npar], prob.delay_window)[1]) for k, v in tried.items()))
+    search = tuple(sorted((k + _split_delay(v.w[npar], window)[0], v.cost, _split_delay(v.w[npar], window)[1])
+                          for k, v in tried.items()))
     return FitResult(
         model=model, params=params, stderr=cov.stderr, correlation=cov.correlation, estimated=cov.estimated,
         mse=mse, n=n, residuals=resid, fitted=fitted, time=data.time, cv=data.cv, pv=pv, solver=info,
@@ -1450,4 +1452,5 @@ def _make_result(prob, key, data, log, best: _Solution, m, start: _StartPoint, i
         weights=None if np.all(data.weight == 1) else data.weight, stderr_white=cov.stderr_white, states=X,
         units=dict(getattr(log, "units", {}) or {}), problem_key=key,
         load=None if stage is None else stage.estimate(prob, w, data, cov.load_cov, getattr(log, "units", None)),
+        delay_window=window,
     )

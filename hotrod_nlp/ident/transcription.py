@@ -327,7 +327,9 @@ class ShootingProblem:
         continuous in phi, and exactly today's map for a window of one."""
         if self.delay_window == 1:
             return phi, window[2], window[1], window[0]
-        whole = ca.fmin(ca.floor(phi), self.delay_window - 1)
+        # clipped at both ends: IPOPT relaxes bounds (bound_relax_factor), so phi may lie a hair
+        # outside [0, W], and a whole part outside the window would pick no sample at all
+        whole = ca.fmin(ca.fmax(ca.floor(phi), 0), self.delay_window - 1)
         pick = [whole == j for j in range(self.delay_window)]
         u_at = sum(pick[j] * window[j + 1] for j in range(self.delay_window))
         u_before = sum(pick[j] * window[j + 2] for j in range(self.delay_window))

@@ -36,7 +36,7 @@ from hotrod_nlp.diagnosis.reuse import FitMemo, memo_fit
 from hotrod_nlp.errors import OptionError
 from hotrod_nlp.ident.integrate import simulate_output, substeps_for
 from hotrod_nlp.ident.models import Model, Parameter
-from hotrod_nlp.ident.shooting import default_delay_window, fit
+from hotrod_nlp.ident.shooting import fit
 from hotrod_nlp.io import log_from_arrays
 
 __all__ = ["Cause", "FitOptions", "register", "unregister", "registered", "get", "cause_ids", "effect_parameter",
@@ -188,10 +188,8 @@ class Cause:
         if self.cv_transform is not None:
             return fit_cv_transform(self, log, baseline_params, weights, progress, stderr=weights is None,
                                     options=options)
-        # started at the baseline on the same CV, so close to the data: the dead time may move across
-        # whole samples inside one solve (the Hot Rod's extra_lag: 3 solves instead of 9, same optimum)
         r = fit(options.log_for(log), self.model, start=self.start(self, baseline_params, log.cv), weights=weights,
-                progress=progress, delay_window=default_delay_window(self.model), **options.kwargs())
+                progress=progress, **options.kwargs())
         return r, dict(r.params), dict(r.stderr)
 
     def refit(self, log, params: dict, *, weights, warm=None, options: "FitOptions" = None):
