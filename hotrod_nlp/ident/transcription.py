@@ -178,6 +178,7 @@ class ShootingProblem:
         self.nx = len(model.states)
         self.np = len(model.parameters)
         self._solvers: dict[tuple, ca.Function] = {}
+        self._select = None
         self._sim_cache: dict[int, ca.Function] = {}
         t_build = _time.perf_counter()
         self._build_interval()
@@ -327,14 +328,18 @@ class ShootingProblem:
         continuous in phi, and exactly today's map for a window of one."""
         if self.delay_window == 1:
             return phi, window[2], window[1], window[0]
-        # clipped at both ends: IPOPT relaxes bounds (bound_relax_factor), so phi may lie a hair
-        # outside [0, W], and a whole part outside the window would pick no sample at all
-        whole = ca.fmin(ca.fmax(ca.floor(phi), 0), self.delay_window - 1)
-        pick = [whole == j for j in range(self.delay_window)]
-        u_at = sum(pick[j] * window[j + 1] for j in range(self.delay_window))
-        u_before = sum(pick[j] * window[j + 2] for j in range(self.delay_window))
-        u_after = sum(pick[j] * window[j] for j in range(self.delay_window))
-        return phi - whole, u_before, u_at, u_after
+        if self._select is None:
+            W = self.delay_window
+            phi_s, window_s = ca.SX.sym("phi"), ca.SX.sym("window", W + 2)
+            # clipped at both ends: IPOPT relaxes bounds (bound_relax_factor), so phi may lie a hair
+            # outside [0, W], and a whole part outside the window would pick no sample at all
+            whole = ca.fmin(ca.fmax(ca.floor(phi_s), 0), W - 1)
+            pick = ca.vertcat(*[whole == j for j in range(W)])
+            # built once as a function: the steps of every element call it (C++ inlining, not Python)
+            self._select = ca.Function("select", [phi_s, window_s], [
+                phi_s - whole, ca.dot(pick, window_s[2:]), ca.dot(pick, window_s[1:W + 1]), ca.dot(pick, window_s[:W])])
+        fraction, u_before, u_at, u_after = self._select(phi, ca.vertcat(*window))
+        return fraction, u_before, u_at, u_after
 
     def _run(self, z_x, p, phi, d_u, d_shared, steps):
         """Scaled states at the ``steps + 1`` samples of a shooting interval from its node's scaled
