@@ -89,6 +89,29 @@ def test_response_continuous_across_integer_delay():
     np.testing.assert_allclose(a, b, atol=1e-10)  # identical transcription, rounding only
 
 
+@pytest.mark.parametrize("dead_time", [14.0, 17.37, 21.0, 21.999])
+def test_window_and_node_spacing_reproduce_the_sample_by_sample_map(dead_time):
+    """The NLP's states between its nodes (every 8th sample), with the dead time anywhere in an 8-sample
+    window (window from 14 samples; its whole samples picked inside the NLP), against the one-sample
+    interval map run over the record with the integer delay and fraction split outside (the map that
+    test_transcription_matches_exact_simulator checks against the exact plant)."""
+    n = 400
+    cv = staircase(n, [10, 70, 20, 55], 90, lead=30)
+    p = np.array([3.0, 100.0, 20.0, 70.0])
+    x0 = np.full(2, 3.0 * 10 + 70.0)
+    plain = shooting.get_problem(SOPDT, n)
+    m = int(dead_time)
+    X = plain.simulate_states(x0, p, dead_time - m, cv, m, 1.0)
+    prob = shooting.get_problem(SOPDT, n, node_spacing=8, delay_window=8)
+    log = log_from_arrays(np.arange(n) * 1.0, cv, plain.output(X, p))
+    data = shooting._prepare(log, None)
+    P = prob.parameter_vector(data, 14, np.ones(4))
+    w = prob.decision_vector(p, dead_time - 14, (X - data.x_offset) / data.x_scale)
+    states = data.x_offset + data.x_scale * prob.states_of(w, P)
+    # the same arithmetic in another order: rounding only (states ~100-300 °F)
+    np.testing.assert_allclose(states, X, atol=1e-9)
+
+
 def test_low_noise_recovery_meets_targets():
     from problems.sopdt import sopdt_problem
 
