@@ -29,6 +29,7 @@ from __future__ import annotations
 import argparse
 import datetime as _dt
 import importlib
+import json
 import math
 import os
 
@@ -247,6 +248,44 @@ def scaling_table(lengths, *, repeats, single_from=100_000):
     return rows
 
 
+#: The transcriptions compared at one long record, each in its own process (peak memory is the
+#: process's): the issue-3 one, the delay window alone, and the default (window and node spacing).
+TRANSCRIPTIONS = (
+    ("issue 3: a node every sample, integer-delay search", {"node_spacing": 1, "delay_window": 1}),
+    ("a node every sample, one NLP over the delay", {"node_spacing": 1}),
+    ("default: nodes every L samples, one NLP over the delay", {}),
+)
+
+# The child that fits one transcription: CPU seconds of the fit and the process's peak memory (VmHWM).
+_TRANSCRIPTION_CHILD = """
+import json, sys, time
+from problems.sopdt import sopdt_problem_of_length
+from hotrod_nlp.ident import shooting
+n, options = int(sys.argv[1]), json.loads(sys.argv[2])
+problem = sopdt_problem_of_length(n)
+start = shooting._arx_start(problem.log, shooting.SOPDT)
+began = time.process_time()
+fit = shooting.fit(problem.log, start=start, **options)
+cpu = time.process_time() - began
+peak = next(int(line.split()[1]) for line in open("/proc/self/status") if line.startswith("VmHWM:"))
+print(json.dumps(dict(cpu=cpu, peak_mb=peak / 1024, spacing=fit.problem_key.node_spacing, window=fit.delay_window,
+                      solves=fit.solver.attempts, iterations=fit.solver.iterations, ok=bool(fit.success),
+                      dead_time=fit.params["dead_time"], mse=fit.mse)))
+"""
+
+
+def transcription_table(n):
+    """Each of :data:`TRANSCRIPTIONS` on ``problems.sopdt.sopdt_problem_of_length(n)`` from the same
+    start, in a fresh process (the fit's CPU seconds, the process's peak memory)."""
+    rows = []
+    for label, options in TRANSCRIPTIONS:
+        done = subprocess.run([sys.executable, "-c", _TRANSCRIPTION_CHILD, str(n), json.dumps(options)],
+                              capture_output=True, text=True, env=CALLER_ENVIRONMENT, cwd=REPO)
+        row = json.loads(done.stdout.strip().splitlines()[-1]) if done.returncode == 0 else None
+        rows.append(dict(label=label, result=row, error=None if row else (done.stderr.strip().splitlines() or ["?"])[-1]))
+    return rows
+
+
 def cli_wall(path, repeats):
     exe = Path(sys.executable).with_name("hotrod")
     command = [str(exe), "fit", str(path), "--json"]
@@ -403,6 +442,23 @@ def main(argv=None) -> int:
                      f"{'yes' if r['success'] else 'NO'} | {r['mse']:.4f} | {r['dead_err']:+.3f} | "
                      f"{r['ls']:.3f}{'' if r['ls_ok'] else ' (failed)'} |")
         previous = r
+    lines.append("")
+
+    # transcriptions at one long record
+    long_n = 20_000 if args.quick else 100_000
+    log_progress(f"transcriptions at N = {long_n}")
+    lines += [f"## The transcriptions side by side at N = {long_n:,} (issue 13)", "",
+              f"`problems.sopdt.sopdt_problem_of_length({long_n})`, every fit from the same ARX/SRIVC start, each "
+              "in its own process: the fit's CPU seconds and the process's peak memory (VmHWM).", "",
+              "| transcription | node spacing | delay window | solves | iterations | fit CPU s | peak MB | dead time | MSE |",
+              "|---|---|---|---|---|---|---|---|---|"]
+    for row in transcription_table(long_n):
+        r = row["result"]
+        if r is None:
+            lines.append(f"| {row['label']} | FAILED: {row['error']} | | | | | | | |")
+            continue
+        lines.append(f"| {row['label']} | {r['spacing']} | {r['window']} | {r['solves']} | {r['iterations']} | "
+                     f"{r['cpu']:.1f} | {r['peak_mb']:.0f} | {r['dead_time']:.6f} | {r['mse']:.8f} |")
     lines.append("")
 
     # CLI

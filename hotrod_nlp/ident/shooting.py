@@ -909,15 +909,13 @@ def fit(log, model: Model = SOPDT, *, start: Mapping[str, float] | None = None, 
     if load is not None:
         return _fit_load(log, model, load, pv_map, pv_log, data, values, warm,
                          _Options(hold, ic, substeps, max_iter, max_delay_steps + 1 if search_delay else 1, progress))
-    if delay_window is None:
-        delay_window = default_delay_window(model)
-    window = int(delay_window) if search_delay else 1
+    window = int(default_delay_window(model) if delay_window is None else delay_window) if search_delay else 1
     if warm is not None and node_spacing is None and warm.problem_key is not None:
         node_spacing = warm.problem_key.node_spacing    # the warm fit's NLP shape: no new build
-    # the NLP holds the model's whole window whatever this fit's: a fit with a smaller window (a
-    # given start, a validation fold) re-solves the same NLP with the fraction bounded by its own
-    key = replace(_problem_key(model, n, hold, ic, substeps, lags, h, node_spacing,
-                               max(window, default_delay_window(model))), hessian=hessian)
+    # the NLP holds the model's whole window unless the caller names one: a fit with a smaller
+    # window (a validation fold, search_delay=False) re-solves the same NLP, the fraction bounded
+    capacity = window if delay_window is not None else max(window, default_delay_window(model))
+    key = replace(_problem_key(model, n, hold, ic, substeps, lags, h, node_spacing, capacity), hessian=hessian)
     prob = problem_cache.get(key)
     start_point = _StartPoint.of(model, values, data, substeps, window)
 
