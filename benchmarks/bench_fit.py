@@ -43,6 +43,7 @@ import platform
 import statistics
 import subprocess
 import sys
+import tempfile
 import time as _clock
 from pathlib import Path
 
@@ -286,16 +287,23 @@ def transcription_table(n):
     return rows
 
 
-def cli_wall(path, repeats):
+def cli_wall(path, repeats, extra=()):
+    """Wall seconds of ``hotrod fit PATH --json [extra]`` as a subprocess, with a bytecode cache (in a
+    temporary folder: this machine sets PYTHONDONTWRITEBYTECODE, and an installed package has its
+    bytecode), one untimed run first to fill it."""
     exe = Path(sys.executable).with_name("hotrod")
-    command = [str(exe), "fit", str(path), "--json"]
+    command = [str(exe), "fit", str(path), "--json", *extra]
     seconds, status, tail = [], None, ""
-    for _ in range(repeats):
-        began = _clock.perf_counter()
-        done = subprocess.run(command, capture_output=True, text=True, env=CALLER_ENVIRONMENT)
-        seconds.append(_clock.perf_counter() - began)
-        status, tail = done.returncode, (done.stderr or "").strip().splitlines()[-1:] or [""]
-    return dict(command=" ".join(["hotrod", "fit", str(path), "--json"]), median=statistics.median(seconds),
+    with tempfile.TemporaryDirectory() as cache:
+        env = {k: v for k, v in CALLER_ENVIRONMENT.items() if k != "PYTHONDONTWRITEBYTECODE"}
+        env["PYTHONPYCACHEPREFIX"] = cache
+        subprocess.run(command, capture_output=True, text=True, env=env)
+        for _ in range(repeats):
+            began = _clock.perf_counter()
+            done = subprocess.run(command, capture_output=True, text=True, env=env)
+            seconds.append(_clock.perf_counter() - began)
+            status, tail = done.returncode, (done.stderr or "").strip().splitlines()[-1:] or [""]
+    return dict(command=" ".join(["hotrod", "fit", str(path), "--json", *extra]), median=statistics.median(seconds),
                 all=seconds, status=status, stderr=tail[0] if status else "")
 
 
@@ -464,11 +472,16 @@ def main(argv=None) -> int:
     # CLI
     if HOTROD.is_file():
         log_progress("CLI")
-        cli = cli_wall(HOTROD, repeats)
-        verdict = ("met" if cli["median"] <= 0.3 else "NOT met") if cli["status"] == 0 else f"FAILED (exit {cli['status']}: {cli['stderr']})"
         lines += ["## Whole command, interpreter start included", "",
-                  f"`{cli['command']}` as a subprocess: median {cli['median']:.3f} s of "
-                  + ", ".join(f"{s:.3f}" for s in cli["all"]) + f" (issue-13 target <= 0.3 s): {verdict}.", ""]
+                  "As a subprocess, with a bytecode cache (one untimed run fills it).  `--ic auto` (the default) "
+                  "makes a second, free-initial-state fit for its F test; `--ic steady` makes one fit.", ""]
+        for extra in ((), ("--ic", "steady")):
+            cli = cli_wall(HOTROD, repeats, extra)
+            verdict = (("met" if cli["median"] <= 0.3 else "NOT met") if cli["status"] == 0
+                       else f"FAILED (exit {cli['status']}: {cli['stderr']})")
+            lines.append(f"- `{cli['command']}`: median {cli['median']:.3f} s of "
+                         + ", ".join(f"{s:.3f}" for s in cli["all"]) + f" (issue-13 target <= 0.3 s): {verdict}.")
+        lines.append("")
 
     lines += [f"Benchmark wall time {(_clock.perf_counter() - began):.0f} s.", ""]
     text = "\n".join(lines).replace("@MACHINE@", _machine())
