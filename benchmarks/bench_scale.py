@@ -422,20 +422,29 @@ def _git(*args) -> str:
         return ""
 
 
-def _commit_line() -> str:
+def _code_state() -> tuple:
+    """(short HEAD, number of hotrod_nlp/ files changed in the working tree)."""
     head = _git("rev-parse", "--short", "HEAD") or "unknown"
     dirty = _git("status", "--porcelain", "--untracked-files=no", "--", "hotrod_nlp")
-    changed = len(dirty.splitlines()) if dirty else 0
-    state = (f"with uncommitted changes in {changed} file(s) of hotrod_nlp/ (the working tree was measured)"
-             if changed else "hotrod_nlp/ clean at that commit")
-    return f"Code measured: commit `{head}`, {state}."
+    return head, len(dirty.splitlines()) if dirty else 0
+
+
+def _commit_line(start: tuple, end: tuple) -> str:
+    """Which code the children ran: the commit at the start and at the end of the run."""
+    def state(head, changed):
+        return (f"`{head}` with uncommitted changes in {changed} file(s) of hotrod_nlp/" if changed
+                else f"`{head}` (hotrod_nlp/ clean)")
+    if start == end:
+        return f"Code measured: commit {state(*start)}, the same at the start and at the end of the run."
+    return (f"Code measured: commit {state(*start)} at the start and {state(*end)} at the end of the run (each "
+            "child ran the tree as it was when it started).")
 
 
 def _load_average() -> str:
     return ", ".join(f"{x:.2f}" for x in os.getloadavg())
 
 
-def report(rows, *, command, load_start, limit_s, limit_gb, elapsed) -> str:
+def report(rows, *, command, load_start, limit_s, limit_gb, elapsed, code_start=None) -> str:
     """The markdown of ``results/scale.md``."""
     base = next((r["fit"] for r in rows if r["n"] == 1318 and r["truth"] is None), None)
     lines = ["# Scaling: the whole `hotrod fit` against the record length (`benchmarks/bench_scale.py`)", "",
@@ -443,7 +452,7 @@ def report(rows, *, command, load_start, limit_s, limit_gb, elapsed) -> str:
              "UTC), every record in this one run, side by side.", "",
              f"Machine: {machine_line()}; load average {load_start} at the start and {_load_average()} at the end "
              "(2 cores shared with other jobs: times are noisy, the ratios measured side by side are what to read).",
-             "", _commit_line(), "",
+             "", _commit_line(code_start or _code_state(), _code_state()), "",
              "Records: the real Hot Rod log (`../shared/hotrod/Hotrod.txt`, N = 1318 at 1 s) and "
              "`problems.sopdt.sopdt_problem_of_length(N)` written as Hot-Rod-like text into a temporary folder "
              "(the Hot Rod plant: gain 3.78 °F/%, tau1 169.5 s, tau2 45 s, dead time 20.3 s, whole-degree PV, "
@@ -496,6 +505,7 @@ def main(argv=None) -> int:
     command = "python -m benchmarks.bench_scale" + (" " + " ".join(argv if argv is not None else sys.argv[1:])
                                                     if (argv if argv is not None else sys.argv[1:]) else "")
     load_start = _load_average()
+    code_start = _code_state()
     began = _clock.perf_counter()
 
     def progress(text):
@@ -522,7 +532,7 @@ def main(argv=None) -> int:
             rows.append(measure((f"{label}, no bytecode cache", path, n, truth), timeout=args.timeout,
                                 max_rss_gb=args.max_rss_gb, env=uncached, baseline=False, progress=progress))
     text = report(rows, command=command, load_start=load_start, limit_s=args.timeout, limit_gb=args.max_rss_gb,
-                  elapsed=_clock.perf_counter() - began)
+                  elapsed=_clock.perf_counter() - began, code_start=code_start)
     args.output.parent.mkdir(parents=True, exist_ok=True)
     args.output.write_text(text, encoding="utf-8")
     progress(f"wrote {args.output}")
