@@ -256,6 +256,18 @@ def test_problem_cache_is_bounded_and_clearable():
         shooting.ProblemCache(max_size=0)
 
 
+def test_problem_cache_makes_room_by_samples_before_it_builds():
+    # at most 25 samples held: the 12-sample NLP needs the 10-sample one dropped first (10 + 11 + 12 > 25),
+    # and an NLP bigger than the budget is still built, alone
+    cache = shooting.ProblemCache(max_size=8, max_samples=25)
+    keys = [shooting.ProblemKey(FOPDT, n) for n in (10, 11, 12, 30)]
+    for key in keys[:3]:
+        cache.get(key)
+    assert keys[0] not in cache and keys[1] in cache and keys[2] in cache and len(cache) == 2
+    cache.get(keys[3])
+    assert len(cache) == 1 and keys[3] in cache and cache.built == 4
+
+
 def test_warning_registry():
     from hotrod_nlp.ident import fit_warnings
 

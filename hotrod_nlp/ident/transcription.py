@@ -45,8 +45,8 @@ from hotrod_nlp.ident.integrate import delayed_inputs, rk4_piece
 from hotrod_nlp.ident.models import Model
 from hotrod_nlp.ident.separable import Element, SeparableNLP
 
-__all__ = ["HOLDS", "INITIAL_CONDITIONS", "HESSIANS", "DEFAULT_MAX_ITER", "PROBLEM_CACHE_SIZE", "ShootingProblem", "ProblemKey",
-           "ProblemCache", "problem_cache", "get_problem", "cached_problems"]
+__all__ = ["HOLDS", "INITIAL_CONDITIONS", "HESSIANS", "DEFAULT_MAX_ITER", "PROBLEM_CACHE_SIZE", "PROBLEM_CACHE_SAMPLES",
+           "ShootingProblem", "ProblemKey", "ProblemCache", "problem_cache", "get_problem", "cached_problems"]
 
 
 #: The CV between samples: zero-order hold (as a PLC output) or linear interpolation (``fit(hold=...)``).
@@ -64,6 +64,13 @@ DEFAULT_MAX_ITER = 300
 #: Most NLPs :data:`problem_cache` keeps, the least recently used dropped first.  The whole
 #: pipeline on one log builds four (the SOPDT and three extensions of the diagnosis).
 PROBLEM_CACHE_SIZE = 16
+
+
+#: Most samples the cached NLPs may hold together (their memory grows with the record: about 1.3 KB
+#: per sample at 16 samples per node): before a new NLP is built the least recently used are dropped
+#: until it fits, so a 10^6-sample log's steady and free fits (``ic="auto"``) never hold two NLPs
+#: at once.  Far above any plant-wide batch's loops (16 of a day at 10 s: 138 240 samples).
+PROBLEM_CACHE_SAMPLES = 400_000
 
 
 #: Newton's method for the steady state: at most this many iterations, until the step is below
@@ -648,6 +655,9 @@ class ProblemCache:
     ----------
     max_size : int
         Most NLPs kept (default :data:`PROBLEM_CACHE_SIZE`).
+    max_samples : int
+        Most samples the kept NLPs may hold together (default :data:`PROBLEM_CACHE_SAMPLES`); a
+        single NLP above it is still built, alone.
 
     Attributes
     ----------
@@ -655,10 +665,10 @@ class ProblemCache:
         NLPs this cache has built (a dropped and rebuilt one counts twice; :meth:`clear` keeps it).
     """
 
-    def __init__(self, max_size: int = PROBLEM_CACHE_SIZE):
+    def __init__(self, max_size: int = PROBLEM_CACHE_SIZE, max_samples: int = PROBLEM_CACHE_SAMPLES):
         if int(max_size) < 1:
             raise ValueError(f"a problem cache holds at least one NLP, not {max_size}")
-        self.max_size = int(max_size)
+        self.max_size, self.max_samples = int(max_size), int(max_samples)
         self.built = 0
         self._problems: OrderedDict[ProblemKey, ShootingProblem] = OrderedDict()
 
@@ -668,13 +678,15 @@ class ProblemCache:
         if problem is not None:
             self._problems.move_to_end(key)
             return problem
+        # room first, then the build: the dropped NLPs' memory is free before the new one takes its own
+        while self._problems and (len(self._problems) >= self.max_size
+                                  or sum(k.n for k in self._problems) + key.n > self.max_samples):
+            self._problems.popitem(last=False)
         problem = ShootingProblem(key.model, key.n, hold=key.hold, ic=key.ic, substeps=key.substeps,
                                   load_segment=key.load_segment, node_spacing=key.node_spacing,
                                   delay_window=key.delay_window, hessian=key.hessian)
         self.built += 1
         self._problems[key] = problem
-        while len(self._problems) > self.max_size:
-            self._problems.popitem(last=False)
         return problem
 
     def clear(self) -> None:
