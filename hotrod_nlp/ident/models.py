@@ -137,11 +137,11 @@ class Model:
         steady start is the steady drift at the first CV, every state moving at the rate of the
         last one, and the last state (the PV level) is estimated.  False for the lag models.
     continuous_delay : bool
-        The model is linear in its states and input (lags driven by the CV): one IPOPT solve may
-        move the dead time across whole samples (``fit(delay_window=...)``, docs/fit.md, "One NLP
-        over the delay"), which is measured on these models.  False (a window of one sample, and
-        the integer search) for the nonlinear extensions of the diagnosis, whose fits were not
-        measured with a window.
+        The right-hand side is smooth in the delayed input (lags driven by the CV, smooth
+        switches): one IPOPT solve may move the dead time across whole samples
+        (``fit(delay_window=...)``, docs/fit.md, "One NLP over the delay").  True for the models
+        here and the SOPDT-shaped extensions of the diagnosis; False (a window of one sample, and
+        the integer search) for a model not measured with a window.
     """
 
     name: str

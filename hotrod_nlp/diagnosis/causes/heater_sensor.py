@@ -16,7 +16,11 @@ def lag(x, target, tau):
 
 
 def heater_sensor_extension(name, effect: Parameter, rhs, description, inequalities=None) -> Model:
-    """The SOPDT's two states and parameters plus ``effect``, with right-hand side ``rhs``."""
+    """The SOPDT's two states and parameters plus ``effect``, with right-hand side ``rhs``.
+
+    Every such right-hand side is smooth in the delayed CV (the switches are tanh or a smooth
+    minimum), so its fits move the dead time across whole samples in one solve, as the SOPDT's
+    (``Model.continuous_delay``; measured on the hidden-cause problems and the demo, docs/fit.md)."""
     return Model(name=name, states=("heater", "sensor"), parameters=BASE_PARAMETERS + (effect,), rhs=rhs,
                  inequalities=inequalities or SOPDT.inequalities, description=description,
-                 lag_names=("tau1", "tau2"))
+                 lag_names=("tau1", "tau2"), continuous_delay=True)
