@@ -22,9 +22,13 @@ and :math:`u_{k-m}` for the remaining :math:`(1-\phi) h`, so each interval is
 integrated in two pieces split at that switch (fixed-step RK4 in each piece,
 whose step lengths are proportional to :math:`\phi` and :math:`1-\phi`).  The
 response is then exact up to the integrator's :math:`O(h^5)` error and smooth in
-:math:`\phi`.  The fraction is a decision variable of the NLP; the integer part
-is chosen by an outer bracketing search that changes only the NLP's *parameters*
-(the shifted input arrays), so the NLP is built once per model and data length.
+:math:`\phi`.  The fraction is a decision variable of the NLP; for a model with
+``continuous_delay`` it spans :data:`DELAY_WINDOW` whole samples inside one solve
+(:mod:`hotrod_nlp.ident.transcription`, "One NLP over the delay"), and the window's
+first integer delay is chosen by an outer bracketing search -- the safeguard for an
+optimum outside the first window -- that changes only the NLP's *parameters* (the
+shifted input array), so the NLP is built once per model and data length.  The
+nodes of the multiple shooting are every :func:`node_spacing_for` samples.
 With linear interpolation between samples the delayed input is piecewise linear
 with its breakpoint at the same place, so the same split applies.
 

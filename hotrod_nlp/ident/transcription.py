@@ -26,6 +26,25 @@ and no kink for IPOPT).  The weight :math:`\lambda` and the scale of :math:`d` a
 parameters; the bounds of :math:`\Delta^\pm` are solve-time inputs, so the same NLP re-solves
 with a chosen support (the relaxed refit of :mod:`hotrod_nlp.ident.load`).
 
+Shooting intervals
+------------------
+The nodes are every ``node_spacing`` = L-th sample and the last one.  Inside shooting interval j
+(samples :math:`s_j .. s_j + L - 1`) the states between nodes are the interval map applied sample
+by sample from the node's state, so the CV stays exact at the record's rate and every sample keeps
+its residual; the continuity constraint closes the interval on the next node.  The NLP then has
+N/L nodes instead of N, while the optimum is the same (docs/fit.md, "The transcription chosen").
+
+One NLP over the delay
+----------------------
+With a delay window of W samples the fraction :math:`\varphi` lies in [0, W]: the interval map
+of sample k takes the delayed CV samples :math:`u_{k-m-j-1}, u_{k-m-j}` with
+:math:`j = \min(\max(\lfloor\varphi\rfloor, 0), W - 1)` and splits at the fraction
+:math:`\varphi - j`.  At whole :math:`\varphi` the two choices coincide, so the cost is
+continuous in the dead time across W samples inside one solve, and the integer search of
+:func:`hotrod_nlp.ident.shooting.fit` steps by windows.  The data hold the CV shifted by the
+window's first delay, A[q] = :math:`u_{q-m-W}`: an interval of L samples reads L + W + 1
+contiguous entries.
+
 Exact derivatives are assembled from per-interval element functions
 (:mod:`hotrod_nlp.ident.separable`), in O(N); the variable ordering that keeps the Jacobian
 block-banded is commented where the NLP is built.
