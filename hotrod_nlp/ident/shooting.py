@@ -678,7 +678,7 @@ def _initial_guess(prob, data, start: _StartPoint, phi, m, from_data=False):
 def node_spacing_for(lags, h: float, substeps: int = 1) -> int:
     """Samples per shooting interval for lags ``lags`` at sample period ``h``: the largest power of
     two within NODES_PER_LAG of the shortest lag, at most MAX_NODE_SPACING, and 1 when the lag
-    needs several RK4 steps per sample (docs/fit.md, "Shooting intervals")."""
+    needs several RK4 steps per sample (docs/fit.md, "The transcription chosen")."""
     if substeps > 1:
         return 1
     samples = min(lags) / (NODES_PER_LAG * h)
@@ -875,7 +875,7 @@ def fit(log, model: Model = SOPDT, *, start: Mapping[str, float] | None = None, 
         :func:`default_delay_window`; 1 with a load or ``search_delay=False``); the search over windows
         is the safeguard when the optimum lies outside the first.
     hessian : {"exact", "gauss-newton"}
-        The Hessian IPOPT is given (docs/fit.md, "Transcription and speed"); the optimum is the
+        The Hessian IPOPT is given (docs/fit.md, "The transcription chosen"); the optimum is the
         same, the path to it differs.
 
     Returns
