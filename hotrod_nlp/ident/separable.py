@@ -36,7 +36,7 @@ __all__ = ["Element", "SeparableNLP"]
 
 @dataclass
 class Element:
-    """One kind of NLP piece, mapped over its instances.
+    r"""One kind of NLP piece, mapped over its instances.
 
     Attributes
     ----------
@@ -81,7 +81,7 @@ def _gather(vector: ca.MX, index: np.ndarray) -> ca.MX:
 
 
 class SeparableNLP:
-    """Objective and constraints as sums / stacks of elements, with assembled exact derivatives.
+    r"""Objective and constraints as sums / stacks of elements, with assembled exact derivatives.
 
     Parameters
     ----------
