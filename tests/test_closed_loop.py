@@ -281,6 +281,15 @@ def test_compiled_rk4_loop_is_the_python_loop_bit_for_bit(kw):
     reference, ``compiled=False``) does the same operations in Python floats: every array must be
     identical to the last bit (same IEEE operations in the same order), over a saturating setpoint
     step followed by a load step, on a nonlinear and on a time-dependent model."""
+    for plant_nl, ref, fast in _saturating_rk4_runs(kw):
+        assert np.max(ref[2]) == 100.0                       # the run saturates
+        for a, b in zip(ref, fast):
+            np.testing.assert_array_equal(a, b)
+
+
+def _saturating_rk4_runs(kw):
+    """``(plant, reference run, fast run)`` on a nonlinear and on a time-dependent model: a saturating
+    setpoint step then a load step, the reference the per-update Python loop (``compiled=False``)."""
     from hotrod_nlp.tuning.closed_loop import _run_loop
     for model, params in ((LOSSY, {**HOTROD, "loss": 1e-3}), (DRIFT, {**HOTROD, "rate": 0.02})):
         plant_nl = compile_plant(model, params)
@@ -289,10 +298,7 @@ def test_compiled_rk4_loop_is_the_python_loop_bit_for_bit(kw):
         sp = np.full(time.size, 250.0)
         loads = np.where(time >= 250.0, -10.0, 0.0)
         ref = _run_loop(plant_nl, pid, "rk4", 10, 114.0, time, sp, loads, compiled=False)
-        fast = _run_loop(plant_nl, pid, "rk4", 10, 114.0, time, sp, loads)
-        assert np.max(ref[2]) == 100.0                       # the run saturates
-        for a, b in zip(ref, fast):
-            np.testing.assert_array_equal(a, b)
+        yield plant_nl, ref, _run_loop(plant_nl, pid, "rk4", 10, 114.0, time, sp, loads)
 
 
 def test_compiled_rounding_is_pythons_round_half_even():
@@ -433,18 +439,10 @@ def test_native_rk4_loop_is_the_python_loop_bit_for_bit(kw, monkeypatch):
     identical to the Python loop's (the reference, ``compiled=False``) to the last bit, on a nonlinear and
     on a time-dependent model, over a saturating setpoint step and a load step."""
     from hotrod_nlp.tuning import closed_loop, native
-    from hotrod_nlp.tuning.closed_loop import _run_loop
     if not native.native_available():
         pytest.skip("no C compiler here: the virtual machine runs (tested bit for bit above)")
     monkeypatch.setattr(closed_loop, "NATIVE_AFTER_RUNS", 0)
-    for model, params in ((LOSSY, {**HOTROD, "loss": 1e-3}), (DRIFT, {**HOTROD, "rate": 0.02})):
-        plant_nl = compile_plant(model, params)
-        pid = _worksheet_pid(**kw)
-        time = np.arange(int(round(500 / pid.update)) + 1) * pid.update
-        sp = np.full(time.size, 250.0)
-        loads = np.where(time >= 250.0, -10.0, 0.0)
-        ref = _run_loop(plant_nl, pid, "rk4", 10, 114.0, time, sp, loads, compiled=False)
-        fast = _run_loop(plant_nl, pid, "rk4", 10, 114.0, time, sp, loads)
+    for plant_nl, ref, fast in _saturating_rk4_runs(kw):
         assert any(k[0] == "native" and v is not None for k, v in plant_nl._cache.items() if isinstance(k, tuple))
         assert np.max(ref[2]) == 100.0                       # the run saturates
         for a, b in zip(ref, fast):
