@@ -248,7 +248,7 @@ def test_scan_is_the_state_recursion():
         for k in range(drive.shape[-1]):
             state = state @ d.Phi.T + drive[..., k]
             loop[..., k] = state
-        assert srivc._scan(d.Phi, drive) == pytest.approx(loop, rel=1e-12, abs=1e-12 * np.max(np.abs(loop)))
+        assert srivc.state_scan(d.Phi, drive) == pytest.approx(loop, rel=1e-12, abs=1e-12 * np.max(np.abs(loop)))
 
 
 def test_prefix_bound_is_below_every_long_delay(hotrod_log):

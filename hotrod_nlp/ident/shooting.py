@@ -540,28 +540,12 @@ def _arx_shape_for(model: Model, start: dict) -> dict:
     return start
 
 
-#: :func:`_first_order_lag` scales each block of samples by at most exp(LAG_BLOCK_EXPONENT).
-LAG_BLOCK_EXPONENT = 30.0
-
-
 def _first_order_lag(x, a: float) -> np.ndarray:
     r"""The discrete first-order lag :math:`y_k = a\,y_{k-1} + (1-a)\,x_k` from rest at the first
-    input (:math:`y_{-1} = x_0`), vectorised in blocks.
-
-    Within a block of B samples from the level :math:`y_{s-1}`,
-    :math:`y_{s+j} = a^{j+1}\,(y_{s-1} + (1-a)\sum_{i\le j} a^{-(i+1)} x_{s+i})`: a cumulative
-    sum, with B chosen so that :math:`a^{-B} \le e^{30}` keeps it well inside float64 (numpy
-    only: scipy.signal's lfilter costs a second of start-up to import)."""
+    input (:math:`y_{-1} = x_0`): the deviation from :math:`x_0` is :func:`srivc.state_scan`'s
+    recursion (numpy only: scipy.signal's lfilter costs a second of start-up to import)."""
     x = np.asarray(x, float)
-    y = np.empty_like(x)
-    block = int(max(1, min(x.size, LAG_BLOCK_EXPONENT / max(-math.log(a), 1e-300)))) if 0 < a < 1 else 1
-    level = x[0]
-    for s in range(0, x.size, block):
-        seg = x[s:s + block]
-        powers = a ** np.arange(1, seg.size + 1)
-        y[s:s + seg.size] = powers * (level + (1 - a) * np.cumsum(seg / powers))
-        level = y[s + seg.size - 1]
-    return y
+    return x[0] + srivc.state_scan(np.array([[a]]), ((1 - a) * (x - x[0]))[None, :])[0]
 
 
 def _crude_start(log, gain_sign: float = 1.0) -> dict:

@@ -59,7 +59,7 @@ form of :math:`1/\hat A`, or of :math:`1/\hat A^2` for the instrument) samples t
 :math:`x_{k+1} = \Phi x_k + \Gamma_1 u_{k-m-1} + \Gamma_0 u_{k-m}`, with the integrals from one
 matrix exponential (Van Loan 1978).  The PV, a sampled continuous signal, is filtered with
 linear interpolation between samples (first-order hold).  Each discrete filter runs as its state
-recursion, every sample at once by a doubling scan in numpy (:func:`_scan`); the PV, the inputs
+recursion, every sample at once by a doubling scan in numpy (:func:`state_scan`); the PV, the inputs
 and the free response of one prefilter are one scan, and the matrix exponentials of one iteration
 one batched evaluation.  The module imports numpy only (``scipy.signal`` alone costs about 1 s of
 CPU to import, more than the rest of ``hotrod fit``).
@@ -104,7 +104,7 @@ import numpy as np
 from hotrod_nlp.errors import OptionError
 from hotrod_nlp.io import require_excitation
 
-__all__ = ["SrivcResult", "srivc", "srivc_at_delay", "continuous_start", "start_values", "choose_start",
+__all__ = ["SrivcResult", "srivc", "srivc_at_delay", "state_scan", "continuous_start", "start_values", "choose_start",
            "MAX_ITERATIONS", "TOLERANCE", "GRID_TOLERANCE", "DELAY_GRID_POINTS", "DELAY_REFINE_TOLERANCE", "MAX_DELAY_FRACTION",
            "START_LAG_FRACTION", "START_LAG_SAMPLES", "STABILITY_MARGIN", "START_PREFERENCE_RATIO", "AUTO_LOAD_DIVISORS",
            "SUPPORTED_MODELS"]
@@ -142,7 +142,7 @@ _BOUND_MARGIN = 1e-9
 _BRENT_MAX_STEPS = 60
 # Brent's golden-section step: the share (3 - sqrt 5)/2 of the longer side of the bracket
 _GOLDEN = (3.0 - math.sqrt(5.0)) / 2.0
-# _scan: once every entry of a power Phi^d of the state matrix is below this, the terms older than
+# state_scan: once every entry of a power Phi^d of the state matrix is below this, the terms older than
 # 2d samples add less than 1e-22 times the filter's own gain over them (far below round-off, even
 # with the companion states' different scales), so the scan stops: on long records with a lag of
 # 170 samples, after 14 passes instead of 17 at N = 86 400
@@ -220,7 +220,7 @@ def _expm(M: np.ndarray) -> np.ndarray:
     return _expm_many([np.asarray(M, dtype=float)])[0]
 
 
-def _scan(Phi: np.ndarray, drive: np.ndarray) -> np.ndarray:
+def state_scan(Phi: np.ndarray, drive: np.ndarray) -> np.ndarray:
     r"""All states of :math:`s_k = \Phi s_{k-1} + c_k` (:math:`s_{-1} = 0`) along the last axis at once.
 
     ``drive`` holds :math:`c` with shape ``(..., n, N)``.  A doubling (Hillis & Steele 1986) scan:
@@ -302,7 +302,7 @@ def _discretise_many(polys, h: float, phi: float) -> list:
 
 
 def _foh_drive(d: _Discrete, y: np.ndarray) -> np.ndarray:
-    """The :func:`_scan` drive ``(n, N)`` of ``y`` linear between samples: ``c_k`` is the input of
+    """The :func:`state_scan` drive ``(n, N)`` of ``y`` linear between samples: ``c_k`` is the input of
     ``x_k`` (``c_0 = 0``: zero initial state)."""
     c = np.zeros((d.g.size, y.size))
     c[:, 1:] = d.foh0[:, None] * y[None, :-1] + d.foh1[:, None] * y[None, 1:]
@@ -310,7 +310,7 @@ def _foh_drive(d: _Discrete, y: np.ndarray) -> np.ndarray:
 
 
 def _zoh_drive(d: _Discrete, w: np.ndarray) -> np.ndarray:
-    """The :func:`_scan` drive ``(rows, n, N)`` of the whole-sample-shifted inputs ``w`` (rows) held
+    """The :func:`state_scan` drive ``(rows, n, N)`` of the whole-sample-shifted inputs ``w`` (rows) held
     between samples and delayed by the fraction of ``d`` (``w`` before the record is zero)."""
     c = np.zeros((w.shape[0], d.g.size, w.shape[1]))
     c[:, :, 1] = d.zoh0[None, :] * w[:, :1]
@@ -319,7 +319,7 @@ def _zoh_drive(d: _Discrete, w: np.ndarray) -> np.ndarray:
 
 
 def _impulse_drive(d: _Discrete, n_samples: int) -> np.ndarray:
-    """The :func:`_scan` drive ``(n, N)`` whose states are the free response ``x_k = Phi^k g``."""
+    """The :func:`state_scan` drive ``(n, N)`` whose states are the free response ``x_k = Phi^k g``."""
     c = np.zeros((d.g.size, n_samples))
     c[:, 0] = d.g
     return c
@@ -459,7 +459,7 @@ class _Workspace:
         return out
 
     def filter_drive(self, poly, level: float, d: _Discrete, m: int) -> tuple:
-        r"""``(drive, finish)``: the :func:`_scan` drive of the prefilter ``1/poly`` (:class:`_Discrete`
+        r"""``(drive, finish)``: the :func:`state_scan` drive of the prefilter ``1/poly`` (:class:`_Discrete`
         ``d``) for ``PV - level`` linear between samples, the delayed inputs ``w`` and (``free``) the
         free response; ``finish(states)`` gives ``(yf, uf, free)``: ``yf`` the states and n-th
         derivative of the PV (``n + 1`` rows, the last ``y - poly[1:] . x``), ``uf`` one row per
@@ -495,7 +495,7 @@ def _output_error_linear(ws: _Workspace, poly, dead_time) -> tuple:
     d, = ws.discrete([poly], phi)
     w = ws.basis(m)
     parts = [_zoh_drive(d, w)] + ([_impulse_drive(d, ws.u.size)[None]] if ws.free else [])
-    states = _scan(d.Phi, np.concatenate(parts))
+    states = state_scan(d.Phi, np.concatenate(parts))
     inputs = ws.expand(states[:w.shape[0], 0])
     cols = [inputs.T, np.ones((ws.u.size, 1))]
     if ws.free:
@@ -508,7 +508,7 @@ def _output_error_linear(ws: _Workspace, poly, dead_time) -> tuple:
 
 
 def _instrument_drive(weights, w, ic, dd: _Discrete, order) -> tuple:
-    """``(drive, finish)``: the :func:`_scan` drive of the prefiltered noise-free model output, and
+    """``(drive, finish)``: the :func:`state_scan` drive of the prefiltered noise-free model output, and
     ``finish(states)`` giving its derivatives 0 .. order-1 (rows): ``p^i / A^2`` of the model's
     input (exact ZOH; ``w`` the inputs shifted by whole samples, ``dd`` the filters of ``A^2``)
     plus, with a free initial state, ``sum_q c_q p^(i+q) / A^2`` impulses."""
@@ -550,11 +550,11 @@ def _iterate(ws: _Workspace, order, dead_time, poly0, max_iter, warm=(), toleran
         else:
             d, dd = ws.discrete([poly, np.convolve(poly, poly)], phi)
         drive, finish = ws.filter_drive(poly, level, d, m)
-        yf, uf, free = finish(_scan(d.Phi, drive))
+        yf, uf, free = finish(state_scan(d.Phi, drive))
         if weights is not None:
             # the instrument: the model's own output prefiltered by 1/A (module docstring)
             drive2, finish2 = _instrument_drive(weights, w, ic, dd, order)
-            xf = finish2(_scan(dd.Phi, drive2))
+            xf = finish2(state_scan(dd.Phi, drive2))
         tail = [uf, ws.step[None, :]] + ([free] if ws.free else [])
         # the regressors, one per row: -y_f^(n-1) .. -y_f, the inputs' u_f, the level's step, the free response
         Phi = np.concatenate([-yf[order - 1::-1]] + tail)
