@@ -20,7 +20,7 @@ import pytest
 PACKAGE = Path(__file__).resolve().parents[1] / "hotrod_nlp"
 
 #: Layers from the bottom; a module may import its own layer and the layers below it.
-LAYERS = ("errors", "io", "ident", "diagnosis", "tuning", "experiment", "workflows", "report", "cli")
+LAYERS = ("errors", "compiled", "io", "ident", "diagnosis", "tuning", "experiment", "workflows", "report", "cli")
 #: Packages a function may import lazily (docs/architecture.md, "Import rules"); each one is there because
 #: a command that does not need it would otherwise pay for it at start-up (issue 13: `hotrod fit` <= 0.3 s):
 #: - matplotlib: seconds to import; only the report draws;
@@ -37,7 +37,7 @@ LAZY_ALLOWED = ("matplotlib", "dask", "cvxpy", "openpyxl", "importlib.metadata")
 #: and their noise estimator, the record-filling rule of the workflows, and no other verb's module.  The
 #: report, tuning, experiment and diagnosis layers and the heavy third-party packages must stay out: each
 #: verb pays for its own dependencies only (docs/architecture.md, "Import rules"; issue 13).
-FIT_PATH_PACKAGES = ("hotrod_nlp.io", "hotrod_nlp.ident", "hotrod_nlp.errors", "hotrod_nlp.cli",
+FIT_PATH_PACKAGES = ("hotrod_nlp.io", "hotrod_nlp.ident", "hotrod_nlp.errors", "hotrod_nlp.compiled", "hotrod_nlp.cli",
                      "hotrod_nlp.commands.common", "hotrod_nlp.commands.fit", "hotrod_nlp.diagnosis.checks",
                      "hotrod_nlp.diagnosis.noise", "hotrod_nlp.workflows.filling")
 #: Third-party packages ``hotrod fit`` never imports at start-up (seconds together; see LAZY_ALLOWED).

@@ -450,23 +450,29 @@ def test_native_rk4_loop_is_the_python_loop_bit_for_bit(kw, monkeypatch):
 
 
 def test_native_cache_keeps_the_most_recently_used_libraries(tmp_path, monkeypatch):
-    """The cache folder holds at most native.MAX_CACHED_LIBRARIES libraries: compiling one more deletes the
-    least recently used (by file time), never the one just built; a library found again is marked used."""
+    """The cache folder holds at most compiled.MAX_CACHED_LIBRARIES libraries of one stem: compiling one more
+    deletes the least recently used (by file time), never the one just built, nor another stem's; a library
+    found again is marked used."""
     import os
+    from hotrod_nlp import compiled
     from hotrod_nlp.tuning import native
-    cc = native._compiler()
+    cc = compiled.compiler()
     if cc is None:
         pytest.skip("no C compiler here")
-    monkeypatch.setattr(native, "MAX_CACHED_LIBRARIES", 2)
+    monkeypatch.setattr(compiled, "MAX_CACHED_LIBRARIES", 2)
     old = []
     for i, age in enumerate((300, 200, 100)):          # seconds old: the first is the least recently used
         f = tmp_path / f"closed_loop_old{i}.so"
         f.write_bytes(b"not a library")
         os.utime(f, (f.stat().st_atime - age, f.stat().st_mtime - age))
         old.append(f)
-    built = native._build(cc, tmp_path, "closed_loop_new.so", native._SOURCE)
+    other = tmp_path / "closed_loop_rk4_old.so"          # another stem: not counted, not deleted
+    other.write_bytes(b"not a library")
+    os.utime(other, (other.stat().st_atime - 900, other.stat().st_mtime - 900))
+    built = compiled.build(cc, tmp_path, "closed_loop_new.so", native._SOURCE, native.C_FLAGS)
     assert built == tmp_path / "closed_loop_new.so" and built.is_file()
-    assert sorted(p.name for p in tmp_path.glob("closed_loop*.so")) == ["closed_loop_new.so", "closed_loop_old2.so"]
+    assert sorted(p.name for p in tmp_path.glob("closed_loop*.so")) == [
+        "closed_loop_new.so", "closed_loop_old2.so", "closed_loop_rk4_old.so"]
     os.utime(built, (0, 0))                             # found again: its time is renewed
-    assert native._build(cc, tmp_path, "closed_loop_new.so", native._SOURCE) == built
+    assert compiled.build(cc, tmp_path, "closed_loop_new.so", native._SOURCE, native.C_FLAGS) == built
     assert built.stat().st_mtime > 1e9

@@ -31,31 +31,20 @@ run :data:`~hotrod_nlp.tuning.closed_loop.NATIVE_AFTER_RUNS` times in the virtua
 library is cached on disk like the exact loop's, by a hash of its source (the same fit in another
 process finds it).
 
-Fallback: without a C compiler (``cc`` on the ``PATH``, or ``$CC``), when compiling fails, or with
-``HOTROD_NO_NATIVE=1`` in the environment, :func:`exact_loop` is None and the Python loop runs.
-The shared library is cached in ``$HOTROD_CACHE`` (default ``$XDG_CACHE_HOME/hotrod_nlp``, else
-``~/.cache/hotrod_nlp``), named by a hash of the source, the flags and the platform, written to a
-temporary name and renamed into place, so processes that compile it at the same moment (two test
-workers) never load a half-written file; at most :data:`MAX_CACHED_LIBRARIES` are kept (the least
-recently used are deleted); a folder that cannot be written falls back to a temporary folder of
-this process, removed when it exits.
+Fallback and cache: :mod:`hotrod_nlp.compiled` (the rules every compiled path shares).  Without a C
+compiler, when compiling fails, or with ``HOTROD_NO_NATIVE=1`` in the environment, :func:`exact_loop`
+is None and the Python loop runs.  The shared library is cached in ``$HOTROD_CACHE`` (default
+``~/.cache/hotrod_nlp``), named by a hash of its source, the flags and the platform.
 """
 
 from __future__ import annotations
 
-import atexit
 import ctypes
-import hashlib
-import os
-import platform
-import shutil
-import subprocess
-import sys
-import tempfile
-from pathlib import Path
 
 import casadi as ca
 import numpy as np
+
+from hotrod_nlp import compiled
 
 __all__ = ["exact_loop", "native_available", "compile_update", "rk4_loop", "CompiledUpdate", "NATIVE_STATES",
            "C_FLAGS"]
@@ -65,11 +54,6 @@ __all__ = ["exact_loop", "native_available", "compile_update", "rk4_loop", "Comp
 NATIVE_STATES = (1, 2, 3)
 #: Compiler flags: optimised, but IEEE-exact (no reassociation, no fused multiply-add).
 C_FLAGS = ("-O2", "-fPIC", "-shared", "-fno-fast-math", "-ffp-contract=off", "-fno-strict-aliasing")
-#: Seconds a compile may take before the Python loop is used instead.
-COMPILE_TIMEOUT_S = 60
-#: Libraries kept in the cache folder (about 27 kB each; one per nonlinear plant compiled): beyond it the
-#: least recently used are deleted, so a batch of a thousand loops does not fill the disk.
-MAX_CACHED_LIBRARIES = 256
 
 _SOURCE = r"""
 #include <math.h>
@@ -154,87 +138,9 @@ _ARGTYPES = [ctypes.c_int, ctypes.c_int, ctypes.c_long, _D, _D, _D, _D, _D, ctyp
              _D, ctypes.c_int, ctypes.c_int, ctypes.c_int, _D, _D, _D, _D, _D, _D, _D]
 
 
-def _cache_dir() -> Path:
-    if os.environ.get("HOTROD_CACHE"):
-        return Path(os.environ["HOTROD_CACHE"])
-    base = os.environ.get("XDG_CACHE_HOME") or str(Path.home() / ".cache")
-    return Path(base) / "hotrod_nlp"
-
-
-def _compiler() -> str | None:
-    cc = os.environ.get("CC") or "cc"
-    return shutil.which(cc)
-
-
-def _build(cc: str, folder: Path, name: str, source: str) -> Path | None:
-    """Compile ``source`` into ``folder/name`` (temporary name, then an atomic rename); None on failure."""
-    folder.mkdir(parents=True, exist_ok=True)
-    target = folder / name
-    if target.is_file():
-        try:
-            os.utime(target)          # recently used: kept by the pruning below
-        except OSError:
-            pass
-        return target
-    with tempfile.TemporaryDirectory(dir=folder) as work:
-        src = Path(work) / "loop.c"
-        src.write_text(source, encoding="utf-8")
-        out = Path(work) / name
-        try:
-            done = subprocess.run([cc, *C_FLAGS, "-o", str(out), str(src), "-lm"], capture_output=True,
-                                  timeout=COMPILE_TIMEOUT_S, check=False)
-        except (OSError, subprocess.SubprocessError):
-            return None
-        if done.returncode != 0 or not out.is_file():
-            return None
-        os.replace(out, target)
-    _prune(folder)
-    return target
-
-
-def _prune(folder: Path) -> None:
-    """Delete the least recently used libraries beyond :data:`MAX_CACHED_LIBRARIES` (a process that has one
-    loaded keeps its mapping; a later process compiles it again)."""
-    try:
-        libraries = sorted(folder.glob("closed_loop*.so"), key=lambda f: f.stat().st_mtime)
-    except OSError:
-        return
-    for old in libraries[:max(0, len(libraries) - MAX_CACHED_LIBRARIES)]:
-        try:
-            old.unlink()
-        except OSError:
-            pass
-
-
-_PRIVATE: list = []   # [this process's temporary folder] once made
-
-
-def _private_folder() -> Path:
-    """A temporary folder of this process (the cache folder cannot be written), removed when it exits."""
-    if not _PRIVATE:
-        _PRIVATE.append(Path(tempfile.mkdtemp(prefix="hotrod_nlp_")))
-        atexit.register(shutil.rmtree, str(_PRIVATE[0]), True)
-    return _PRIVATE[0]
-
-
 def _library(stem: str, source: str, symbol: str):
     """``symbol`` of ``source`` compiled to a cached shared library, or None (module docstring: fallback)."""
-    if os.environ.get("HOTROD_NO_NATIVE") == "1":
-        return None
-    cc = _compiler()
-    if cc is None:
-        return None
-    tag = hashlib.sha256("\0".join([source, *C_FLAGS, cc, platform.machine(), platform.system(),
-                                    sys.implementation.cache_tag or ""]).encode()).hexdigest()[:16]
-    name = f"{stem}_{tag}.so"
-    path = None
-    for folder in (_cache_dir(), None):
-        try:
-            path = _build(cc, _private_folder() if folder is None else folder, name, source)
-        except OSError:
-            path = None
-        if path is not None:
-            break
+    path = compiled.library(stem, source, C_FLAGS)
     if path is None:
         return None
     try:
