@@ -31,7 +31,7 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
-__all__ = ["Element", "SeparableNLP"]
+__all__ = ["Element", "Kernel", "SeparableNLP"]
 
 
 @dataclass
@@ -73,6 +73,48 @@ class Element:
         return int(self.var_index.shape[1])
 
 
+@dataclass
+class Kernel:
+    """One small SX function of an element, evaluated by ``map`` over the element's instances.
+
+    ``kind`` is ``"value"`` (``(z, d) -> r``, the element's own function), ``"jacobian"`` (``(z, d) ->
+    dr/dz``, dense, m x nz) or ``"hessian"`` (``(z, d, lam) -> d2(lam'r)/dz2``, dense, nz x nz; for the
+    Gauss-Newton Hessian :math:`2\,\lambda\, J_e^\top J_e` of a residual element).
+    """
+
+    element: Element
+    kind: str
+    function: ca.Function
+
+    @property
+    def instances(self) -> int:
+        return self.element.instances
+
+
+def _jacobian_kernel(e: Element) -> ca.Function:
+    """``(z, d) -> dr/dz`` of element ``e``, dense."""
+    zs = ca.SX.sym("z", e.size_var)
+    ds = ca.SX.sym("d", e.function.size1_in(1))
+    return ca.Function("element_jac", [zs, ds], [ca.densify(ca.jacobian(e.function(zs, ds), zs))])
+
+
+def _hessian_kernel(e: Element, gauss_newton: bool) -> ca.Function:
+    """``(z, d, lam) -> nabla^2_zz (lam' r)`` of element ``e``, dense; with ``gauss_newton`` the
+    Gauss-Newton block of a residual element (zero for an element without a residual form)."""
+    nz = e.size_var
+    zs = ca.SX.sym("z", nz)
+    ds = ca.SX.sym("d", e.function.size1_in(1))
+    ls = ca.SX.sym("lam", e.size_out)
+    if gauss_newton and e.residual is not None:
+        jac = ca.jacobian(e.residual(zs, ds), zs)
+        block = 2 * ls[0] * ca.mtimes(jac.T, jac)
+    elif gauss_newton:
+        block = ca.SX(nz, nz)   # no residual form: a linear term (the load penalty)
+    else:
+        block = ca.hessian(ca.dot(ls, e.function(zs, ds)), zs)[0]
+    return ca.Function("element_hess", [zs, ds, ls], [ca.densify(block)])
+
+
 def _gather(vector: ca.MX, index: np.ndarray) -> ca.MX:
     """vector[index] as a (columns, instances) matrix: one column per instance."""
     if index.shape[1] == 0:
@@ -97,9 +139,16 @@ class SeparableNLP:
         Gauss-Newton matrix :math:`2 \sum_e E_e^\top J_e^\top J_e E_e` of the objective's residual
         elements, without the constraints' curvature (Bock 1983; positive semidefinite, and
         exact at a zero-residual optimum).
+    compile_kernels : callable, optional
+        ``[Kernel] -> [casadi.Function]``: given every kernel of the NLP (each element's values, its
+        constraint Jacobian block and its Hessian block, as SX functions), the functions to evaluate
+        them with, in the same order -- the kernel itself, or the same function compiled to C
+        (:mod:`hotrod_nlp.ident.kernels`).  A compiled value kernel must carry its reverse derivative
+        (the objective's gradient is CasADi's reverse mode through it).  Default: the SX functions.
     """
 
-    def __init__(self, n_var: int, n_par: int, objective: list, constraints: list, hessian: str = "exact"):
+    def __init__(self, n_var: int, n_par: int, objective: list, constraints: list, hessian: str = "exact",
+                 compile_kernels=None):
         if hessian not in ("exact", "gauss-newton"):
             raise ValueError(f"unknown Hessian {hessian!r}")
         self.hessian = hessian
@@ -107,6 +156,10 @@ class SeparableNLP:
         self.w = ca.MX.sym("w", n_var)
         self.P = ca.MX.sym("P", n_par)
         self.objective, self.constraints = objective, constraints
+        self._kernels = {}
+        kernels = self.kernels()
+        evaluated = compile_kernels(kernels) if compile_kernels is not None else [k.function for k in kernels]
+        self._kernels = {(id(k.element), k.kind): f for k, f in zip(kernels, evaluated)}
         self.n_g = sum(e.instances * e.size_out for e in constraints)
         self.f = sum((ca.sum2(self.values(e)) for e in objective), ca.MX(0))
         self.g, jac = self.stack_and_jacobian(constraints, self.n_g)
@@ -117,9 +170,29 @@ class SeparableNLP:
         self.hess_lag = ca.Function("sep_hess_lag", [self.w, self.P, lam_f, lam_g], [hess],
                                     ["x", "p", "lam_f", "lam_g"], ["triu_hess_gamma_x_x"])
 
+    def kernels(self) -> list:
+        """Every :class:`Kernel` of this NLP: each element's values, each constraint element's Jacobian
+        block and each element's Hessian block (in the order the NLP is assembled)."""
+        out = [Kernel(e, "value", e.function) for e in self.objective + self.constraints]
+        out += [Kernel(e, "jacobian", _jacobian_kernel(e)) for e in self.constraints]
+        gauss_newton = self.hessian == "gauss-newton"
+        out += [Kernel(e, "hessian", _hessian_kernel(e, gauss_newton))
+                for e in self.objective + ([] if gauss_newton else self.constraints)]
+        return out
+
+    def _kernel(self, e: Element, kind: str) -> ca.Function:
+        """The function that evaluates ``e``'s kernel ``kind``: this NLP's (perhaps compiled), or, for an
+        element that is not part of it (the covariance's residuals), the SX kernel derived here."""
+        found = self._kernels.get((id(e), kind))
+        if found is not None:
+            return found
+        if kind == "value":
+            return e.function
+        return _jacobian_kernel(e) if kind == "jacobian" else _hessian_kernel(e, self.hessian == "gauss-newton")
+
     def values(self, e: Element) -> ca.MX:
         """The element's values at every instance, one column per instance (MX in ``w`` and ``P``)."""
-        return e.function.map(e.instances)(_gather(self.w, e.var_index), _gather(self.P, e.data_index))
+        return self._kernel(e, "value").map(e.instances)(_gather(self.w, e.var_index), _gather(self.P, e.data_index))
 
     def stack_and_jacobian(self, elements, n_rows):
         """Stacked values and their sparse Jacobian with respect to ``w`` (MX expressions)."""
@@ -128,11 +201,8 @@ class SeparableNLP:
         for e in elements:
             m, nz, k = e.size_out, e.size_var, e.instances
             z, d = _gather(self.w, e.var_index), _gather(self.P, e.data_index)
-            values.append(ca.vec(e.function.map(k)(z, d)))
-            zs = ca.SX.sym("z", nz)
-            ds = ca.SX.sym("d", e.function.size1_in(1))
-            jac_fn = ca.Function("element_jac", [zs, ds], [ca.densify(ca.jacobian(e.function(zs, ds), zs))])
-            blocks.append(ca.vec(jac_fn.map(k)(z, d)))  # (m, nz*k), column-major
+            values.append(ca.vec(self._kernel(e, "value").map(k)(z, d)))
+            blocks.append(ca.vec(self._kernel(e, "jacobian").map(k)(z, d)))  # (m, nz*k), column-major
             # entry (instance i, local variable c, output r) sits at (i*nz + c)*m + r of that vec
             i, c, r = np.meshgrid(np.arange(k), np.arange(nz), np.arange(m), indexing="ij")
             rows.append((row0 + i * m + r).ravel())
@@ -155,17 +225,7 @@ class SeparableNLP:
         for kind, elements in (("f", self.objective), ("g", [] if gauss_newton else self.constraints)):
             for e in elements:
                 m, nz, k = e.size_out, e.size_var, e.instances
-                zs = ca.SX.sym("z", nz)
-                ds = ca.SX.sym("d", e.function.size1_in(1))
-                ls = ca.SX.sym("lam", m)
-                if gauss_newton and e.residual is not None:
-                    jac = ca.jacobian(e.residual(zs, ds), zs)
-                    block = 2 * ls[0] * ca.mtimes(jac.T, jac)
-                elif gauss_newton:
-                    block = ca.SX(nz, nz)   # no residual form: a linear term (the load penalty)
-                else:
-                    block = ca.hessian(ca.dot(ls, e.function(zs, ds)), zs)[0]
-                hess_fn = ca.Function("element_hess", [zs, ds, ls], [ca.densify(block)])
+                hess_fn = self._kernel(e, "hessian")
                 if kind == "f":
                     lam = ca.repmat(lam_f, 1, k)
                 else:
