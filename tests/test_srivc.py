@@ -261,3 +261,57 @@ def test_prefix_bound_is_below_every_long_delay(hotrod_log):
     for theta in (41.0, 55.0, 70.0, 95.0):
         bound = srivc._prefix_bound(pv, first, int(theta / h))
         assert 0.0 < bound <= srivc.srivc_at_delay(hotrod_log, theta).mse
+
+
+def _stable_phi(rng, n):
+    """A random n x n state matrix with spectral radius 0.97 (a stable sampled filter)."""
+    A = rng.normal(size=(n, n))
+    return 0.97 * A / np.max(np.abs(np.linalg.eigvals(A)))
+
+
+def _loop_scan(Phi, drive):
+    """s_k = Phi s_(k-1) + c_k from s_(-1) = 0, one sample at a time (the definition, written out)."""
+    flat = drive.reshape(-1, drive.shape[-2], drive.shape[-1])
+    out = np.zeros_like(flat)
+    for b in range(flat.shape[0]):
+        state = np.zeros(flat.shape[1])
+        for k in range(flat.shape[2]):
+            state = Phi @ state + flat[b, :, k]
+            out[b, :, k] = state
+    return out.reshape(drive.shape)
+
+
+# (state size, batch shape) of the scans compared with the loop: SRIVC's filters have 1 to 4 states
+# and batches of one to a few rows; a 2-D batch checks the leading axes are walked in C order
+_SCAN_CASES = [(1, ()), (2, (3,)), (3, (2, 2)), (4, (5,)), (6, (2,))]
+
+
+@pytest.mark.parametrize("native", [True, False], ids=["compiled", "numpy"])
+def test_both_scans_are_the_sequential_recursion(native, monkeypatch):
+    # the compiled C recursion (where a compiler is present) and the numpy doubling scan (its fallback:
+    # no compiler, HOTROD_NO_NATIVE=1, a failed compile; forced here by marking the library absent)
+    # against the recursion run sample by sample in Python (the definition): random stable Phi of 1 to
+    # 4 states and 6 (beyond the compiled sizes: always numpy), random drives; tolerance 1e-12
+    # relative to the largest state: round-off of the doubling scan's 9 passes over 400 samples
+    if native and not srivc.native_scan_available():
+        pytest.skip("no C compiler here: the numpy scan runs (the other case)")
+    if not native:
+        monkeypatch.setattr(srivc, "_SCAN", [None])
+    rng = np.random.default_rng(11)
+    for n, batch in _SCAN_CASES:
+        Phi = _stable_phi(rng, n)
+        drive = rng.normal(size=batch + (n, 400))
+        loop = _loop_scan(Phi, drive)
+        assert srivc.state_scan(Phi, drive) == pytest.approx(loop, rel=1e-12, abs=1e-12 * np.max(np.abs(loop))), n
+
+
+def test_without_a_compiler_the_numpy_scan_runs(monkeypatch, hotrod_log, hotrod_srivc):
+    # HOTROD_NO_NATIVE=1 (as without cc) switches the compiled recursion off, and SRIVC on the Hot Rod
+    # gives the compiled path's result (the reference, computed in this process before the switch) to
+    # 1e-9 relative: the two scans differ by round-off (1e-15), the iteration stops at TOLERANCE 1e-7
+    monkeypatch.setenv("HOTROD_NO_NATIVE", "1")
+    monkeypatch.setattr(srivc, "_SCAN", [])          # looked up again under the new environment
+    assert srivc.native_scan_available() is False
+    r = srivc.srivc(hotrod_log)
+    for key in ("gain", "tau1", "tau2", "dead_time", "ambient", "mse"):
+        assert getattr(r, key) == pytest.approx(getattr(hotrod_srivc, key), rel=1e-9), key

@@ -96,18 +96,20 @@ involving the matrix exponential", IEEE TAC 23 (1978).
 
 from __future__ import annotations
 
+import ctypes
 import math
 from dataclasses import dataclass, replace
 
 import numpy as np
 
+from hotrod_nlp import compiled
 from hotrod_nlp.errors import OptionError
 from hotrod_nlp.io import require_excitation
 
-__all__ = ["SrivcResult", "srivc", "srivc_at_delay", "state_scan", "continuous_start", "start_values", "choose_start",
-           "MAX_ITERATIONS", "TOLERANCE", "GRID_TOLERANCE", "DELAY_GRID_POINTS", "DELAY_REFINE_TOLERANCE", "MAX_DELAY_FRACTION",
-           "START_LAG_FRACTION", "START_LAG_SAMPLES", "STABILITY_MARGIN", "START_PREFERENCE_RATIO", "AUTO_LOAD_DIVISORS",
-           "SUPPORTED_MODELS"]
+__all__ = ["SrivcResult", "srivc", "srivc_at_delay", "state_scan", "native_scan_available", "continuous_start",
+           "start_values", "choose_start", "MAX_ITERATIONS", "TOLERANCE", "GRID_TOLERANCE", "DELAY_GRID_POINTS",
+           "DELAY_REFINE_TOLERANCE", "MAX_DELAY_FRACTION", "NATIVE_SCAN_STATES", "START_LAG_FRACTION",
+           "START_LAG_SAMPLES", "STABILITY_MARGIN", "START_PREFERENCE_RATIO", "AUTO_LOAD_DIVISORS", "SUPPORTED_MODELS"]
 
 #: SRIVC iterations at one dead time before it is declared not converged.
 MAX_ITERATIONS = 40
@@ -147,6 +149,13 @@ _GOLDEN = (3.0 - math.sqrt(5.0)) / 2.0
 # with the companion states' different scales), so the scan stops: on long records with a lag of
 # 170 samples, after 14 passes instead of 17 at N = 86 400
 _SCAN_FLOOR = 1e-22
+#: State sizes the compiled recursion of :func:`state_scan` serves (SRIVC's filters have 1 to 4 states:
+#: the prefilter 1/A and the instrument's 1/A^2 of a SOPDT); larger ones run the numpy scan.
+NATIVE_SCAN_STATES = 4
+# the C recursion's compiler flags: optimised, but IEEE-exact (no reassociation, no fused multiply-add),
+# as the closed loop's (tuning/native.py), at -O3, which unrolls the loops over the states (measured on
+# 3 rows of 86 400 samples: 2.0 / 3.8 ns per row and sample with 3 / 4 states, against 8.4 / 13 at -O2)
+_C_FLAGS = ("-O3", "-fPIC", "-shared", "-fno-fast-math", "-ffp-contract=off", "-fno-strict-aliasing")
 # _expm: scale until the norm is below this, then a Taylor series of _TAYLOR_TERMS terms.
 _EXPM_NORM = 0.5
 _TAYLOR_TERMS = 14
@@ -221,17 +230,35 @@ def _expm(M: np.ndarray) -> np.ndarray:
 
 
 def state_scan(Phi: np.ndarray, drive: np.ndarray) -> np.ndarray:
-    r"""All states of :math:`s_k = \Phi s_{k-1} + c_k` (:math:`s_{-1} = 0`) along the last axis at once.
+    r"""All states of :math:`s_k = \Phi s_{k-1} + c_k` (:math:`s_{-1} = 0`) along the last axis.
 
-    ``drive`` holds :math:`c` with shape ``(..., n, N)``.  A doubling (Hillis & Steele 1986) scan:
-    after the pass with offset :math:`d` every :math:`s_k` holds :math:`\sum_{j=k-2d+1}^{k}
-    \Phi^{k-j} c_j`, so :math:`\lceil \log_2 N \rceil` vectorised passes give the recursion exactly
-    (in place of ``N`` Python steps, and without ``scipy.signal``, whose import costs more than a
-    whole ``hotrod fit``).  The scan stops early when every entry of the power of :math:`\Phi` is
-    below :data:`_SCAN_FLOOR` (the rest would add only below round-off).
+    ``drive`` holds :math:`c` with shape ``(..., n, N)``, any leading batch shape.  Where the C
+    recursion is compiled (:func:`native_scan_available`; up to :data:`NATIVE_SCAN_STATES` states) it
+    runs the recursion sample by sample, as written; otherwise :func:`_doubling_scan`, the same states
+    to round-off (``tests/test_srivc.py`` checks both against a plain loop to 1e-12 relative).
+    """
+    P = np.ascontiguousarray(Phi, dtype=float)
+    c = np.ascontiguousarray(drive, dtype=float)
+    n = P.shape[0] if P.ndim == 2 else 0
+    func = _scan_function() if 1 <= n <= NATIVE_SCAN_STATES and c.ndim >= 2 and c.shape[-2] == n else None
+    if func is None:
+        return _doubling_scan(P, c)
+    s = np.empty_like(c)
+    func(c.size // max(1, n * c.shape[-1]), n, c.shape[-1], P.ctypes.data, c.ctypes.data, s.ctypes.data)
+    return s
+
+
+def _doubling_scan(P: np.ndarray, drive: np.ndarray) -> np.ndarray:
+    r""":func:`state_scan` in numpy, every sample at once: the fallback without the C recursion.
+
+    A doubling (Hillis & Steele 1986) scan: after the pass with offset :math:`d` every :math:`s_k`
+    holds :math:`\sum_{j=k-2d+1}^{k} \Phi^{k-j} c_j`, so :math:`\lceil \log_2 N \rceil` vectorised
+    passes give the recursion exactly (in place of ``N`` Python steps, and without ``scipy.signal``,
+    whose import costs more than a whole ``hotrod fit``).  The scan stops early when every entry of
+    the power of :math:`\Phi` is below :data:`_SCAN_FLOOR` (the rest would add only below round-off).
     """
     s = np.array(drive, dtype=float)
-    P = np.asarray(Phi, dtype=float)
+    P = np.asarray(P, dtype=float)
     n_samples = s.shape[-1]
     d = 1
     while d < n_samples:
@@ -241,6 +268,80 @@ def state_scan(Phi: np.ndarray, drive: np.ndarray) -> np.ndarray:
             break
         d *= 2
     return s
+
+
+# The C recursion of state_scan: for each batch row, x = Phi x + c_k sample by sample (each state's sum
+# left to right, then the drive added), written to s.  One function per state size (the loops over the
+# states then unroll), and the rows of a batch advanced together, SCAN_GROUP at a time (their recursions
+# are independent, so the processor overlaps them instead of waiting on one chain of additions).
+_SCAN_SOURCE = r"""
+#define SCAN_GROUP 4
+#define SCAN_N(NN) \
+static void scan_##NN(long batch, long N, const double *Phi, const double *c, double *s) { \
+    double P[NN * NN]; \
+    for (int q = 0; q < NN * NN; q++) P[q] = Phi[q]; \
+    for (long b0 = 0; b0 < batch; b0 += SCAN_GROUP) { \
+        long g = batch - b0 < SCAN_GROUP ? batch - b0 : SCAN_GROUP; \
+        double x[SCAN_GROUP][NN]; \
+        for (long r = 0; r < g; r++) for (int i = 0; i < NN; i++) x[r][i] = 0.0; \
+        for (long k = 0; k < N; k++) { \
+            for (long r = 0; r < g; r++) { \
+                const double *cb = c + (b0 + r) * NN * N; \
+                double *sb = s + (b0 + r) * NN * N; \
+                double xn[NN]; \
+                for (int i = 0; i < NN; i++) { \
+                    double t = P[i * NN] * x[r][0]; \
+                    for (int j = 1; j < NN; j++) t = t + P[i * NN + j] * x[r][j]; \
+                    xn[i] = t + cb[i * N + k]; \
+                } \
+                for (int i = 0; i < NN; i++) { x[r][i] = xn[i]; sb[i * N + k] = xn[i]; } \
+            } \
+        } \
+    } \
+}
+SCAN_N(1)
+SCAN_N(2)
+SCAN_N(3)
+SCAN_N(4)
+
+/* s_k = Phi s_(k-1) + c_k, s_(-1) = 0, for batch rows of n states and n_samples samples each
+   (c and s: batch x n x n_samples, C order; Phi: n x n, C order); n from 1 to %d. */
+void hotrod_state_scan(long batch, long n, long n_samples, const double *Phi, const double *c, double *s) {
+    switch (n) {
+    case 1: scan_1(batch, n_samples, Phi, c, s); break;
+    case 2: scan_2(batch, n_samples, Phi, c, s); break;
+    case 3: scan_3(batch, n_samples, Phi, c, s); break;
+    case 4: scan_4(batch, n_samples, Phi, c, s); break;
+    }
+}
+""" % NATIVE_SCAN_STATES
+
+_SCAN: list = []   # [the compiled function or None] once looked up (the first state_scan of the process)
+
+
+def _load_scan():
+    """The compiled ``hotrod_state_scan``, or None (no compiler, ``HOTROD_NO_NATIVE=1``, a failed compile)."""
+    path = compiled.library("srivc_scan", _SCAN_SOURCE, _C_FLAGS)
+    if path is None:
+        return None
+    try:
+        func = ctypes.CDLL(str(path)).hotrod_state_scan
+    except (OSError, AttributeError):
+        return None
+    func.argtypes = [ctypes.c_long, ctypes.c_long, ctypes.c_long, ctypes.c_void_p, ctypes.c_void_p, ctypes.c_void_p]
+    func.restype = None
+    return func
+
+
+def _scan_function():
+    if not _SCAN:
+        _SCAN.append(_load_scan())
+    return _SCAN[0]
+
+
+def native_scan_available() -> bool:
+    """Whether :func:`state_scan` runs the compiled C recursion in this process."""
+    return _scan_function() is not None
 
 
 @dataclass(frozen=True)
