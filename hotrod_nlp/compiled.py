@@ -66,7 +66,8 @@ def cache_dir() -> Path:
 
 
 def library_name(stem: str, source: str, flags, cc: str) -> str:
-    """``<stem>_<hash>.so`` of ``source`` compiled by ``cc`` with ``flags`` on this platform."""
+    """``<stem>_<hash>.so`` of ``source`` compiled by ``cc`` with ``flags`` on this platform (``source`` may
+    be a key that determines the source, when the source itself is costly to generate)."""
     tag = hashlib.sha256("\0".join([source, *flags, cc, platform.machine(), platform.system(),
                                     sys.implementation.cache_tag or ""]).encode()).hexdigest()[:16]
     return f"{stem}_{tag}.so"
@@ -99,9 +100,9 @@ def _touch(target: Path) -> None:
         pass
 
 
-def build(cc: str, folder: Path, name: str, source: str, flags) -> Path | None:
+def build(cc: str, folder: Path, name: str, source: str, flags, timeout: float = COMPILE_TIMEOUT_S) -> Path | None:
     """Compile ``source`` into ``folder/name`` in the foreground (temporary name, then an atomic rename);
-    the existing library if it is there already; None on failure."""
+    the existing library if it is there already; None on failure or after ``timeout`` seconds."""
     folder.mkdir(parents=True, exist_ok=True)
     target = folder / name
     if target.is_file():
@@ -113,7 +114,7 @@ def build(cc: str, folder: Path, name: str, source: str, flags) -> Path | None:
         out = Path(work) / name
         try:
             done = subprocess.run([cc, *flags, "-o", str(out), str(src), "-lm"], capture_output=True,
-                                  timeout=COMPILE_TIMEOUT_S, check=False)
+                                  timeout=timeout, check=False)
         except (OSError, subprocess.SubprocessError):
             return None
         if done.returncode != 0 or not out.is_file():
@@ -167,33 +168,39 @@ def _private_folder() -> Path:
     return _PRIVATE[0]
 
 
-def library(stem: str, source: str, flags, *, compile_now: bool = True, background: bool = False) -> Path | None:
+def library(stem: str, source, flags, *, key: str | None = None, compile_now: bool = True,
+            background: bool = False, timeout: float = COMPILE_TIMEOUT_S) -> Path | None:
     """The path of ``source`` compiled to a cached shared library, or None (module docstring: fallback).
 
-    ``compile_now`` False only looks in the cache.  ``background`` True starts a detached compile
-    when the library is not cached yet and returns None at once (this call takes the fallback).
+    ``source`` is the C text, or a callable returning it, called only when a compile is needed;
+    ``key`` (default: the source) names the library in the cache, so it must determine the source.
+    ``compile_now`` False only looks in the cache.  ``background`` True starts a detached compile when
+    the library is not cached yet and returns None at once (this call takes the fallback).
     """
     if not native_enabled():
         return None
     cc = compiler()
     if cc is None:
         return None
-    name = library_name(stem, source, flags, cc)
+    if key is None and callable(source):
+        source = source()
+    name = library_name(stem, source if key is None else key, flags, cc)
     cached = cache_dir() / name
     if cached.is_file():
         _touch(cached)
         return cached
+    if not (background or compile_now):
+        return None
+    text = source() if callable(source) else source
     if background:
         try:
-            _start_background(cc, cache_dir(), name, source, flags)
+            _start_background(cc, cache_dir(), name, text, flags)
         except OSError:
             pass
         return None
-    if not compile_now:
-        return None
     for folder in (cache_dir(), None):
         try:
-            path = build(cc, _private_folder() if folder is None else folder, name, source, flags)
+            path = build(cc, _private_folder() if folder is None else folder, name, text, flags, timeout)
         except OSError:
             path = None
         if path is not None:

@@ -75,7 +75,7 @@ class Element:
 
 @dataclass
 class Kernel:
-    """One small SX function of an element, evaluated by ``map`` over the element's instances.
+    r"""One small SX function of an element, evaluated by ``map`` over the element's instances.
 
     ``kind`` is ``"value"`` (``(z, d) -> r``, the element's own function), ``"jacobian"`` (``(z, d) ->
     dr/dz``, dense, m x nz) or ``"hessian"`` (``(z, d, lam) -> d2(lam'r)/dz2``, dense, nz x nz; for the

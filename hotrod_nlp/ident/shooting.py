@@ -331,6 +331,11 @@ class FitResult:
     load : LoadEstimate or None
         The unmeasured load estimated with the model (``fit(load=...)``); ``fitted`` and
         ``residuals`` include it, :meth:`simulate` does not (it is the process model alone).
+    delay_window : int
+        Whole samples the dead time could move within the final solve.
+    compiled_kernels : int
+        How many of the NLP's element kernels ran compiled to C (:mod:`hotrod_nlp.ident.kernels`;
+        0: all in CasADi's virtual machine).
     """
 
     model: Model
@@ -361,6 +366,7 @@ class FitResult:
     problem_key: ProblemKey | None = field(default=None, repr=False)
     load: LoadEstimate | None = None
     delay_window: int = 1
+    compiled_kernels: int = 0
 
     @property
     def success(self) -> bool:
@@ -412,7 +418,8 @@ class FitResult:
         if self.problem_key is not None:
             key = self.problem_key
             doc["transcription"] = {"node_spacing": key.node_spacing, "delay_window": self.delay_window,
-                                    "nodes": -(-(self.n - 1) // key.node_spacing) + 1}
+                                    "nodes": -(-(self.n - 1) // key.node_spacing) + 1,
+                                    "compiled_kernels": self.compiled_kernels}
         if self.load is not None:
             doc["load"] = self.load.to_dict()
         return doc
@@ -1438,5 +1445,5 @@ def _make_result(prob, key, data, log, best: _Solution, m, start: _StartPoint, i
         weights=None if np.all(data.weight == 1) else data.weight, stderr_white=cov.stderr_white, states=X,
         units=dict(getattr(log, "units", {}) or {}), problem_key=key,
         load=None if stage is None else stage.estimate(prob, w, data, cov.load_cov, getattr(log, "units", None)),
-        delay_window=window,
+        delay_window=window, compiled_kernels=prob.compiled_kernels,
     )

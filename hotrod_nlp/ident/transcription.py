@@ -60,6 +60,7 @@ import casadi as ca
 import numpy as np
 
 from hotrod_nlp.errors import OptionError
+from hotrod_nlp.ident import kernels
 from hotrod_nlp.ident.integrate import delayed_inputs, rk4_piece
 from hotrod_nlp.ident.models import Model
 from hotrod_nlp.ident.separable import Element, SeparableNLP
@@ -551,7 +552,11 @@ class ShootingProblem:
         if self.n_ineq:
             constraints.append(self._inequality_element())
         self.n_eq = self.n_ic + nx * (self.n_nodes - 1)
-        self._nlp = SeparableNLP(self.n_w, self.n_P, objectives, constraints, self.hessian)
+        # the element kernels compiled to C where a library is cached (or is to be built now):
+        # the same derivatives, about 3x faster (hotrod_nlp.ident.kernels)
+        hook = kernels.kernel_compiler(n)
+        self._nlp = SeparableNLP(self.n_w, self.n_P, objectives, constraints, self.hessian, compile_kernels=hook)
+        self.compiled_kernels = 0 if hook is None else hook.compiled
         # For the Gauss-Newton covariance: Jacobians of the equality constraints and of the residuals.
         _, jac_r = self._nlp.stack_and_jacobian(self._residual_elements_gn, n)
         _, jac_eq = self._nlp.stack_and_jacobian(constraints[: (1 if self.n_ic else 0) + len(continuity)], self.n_eq)

@@ -1,0 +1,184 @@
+r"""The fit's element kernels compiled to C: the same exact derivatives, evaluated about 3x faster.
+
+Why.  A fit's time is CasADi's virtual machine evaluating the element kernels of
+:mod:`hotrod_nlp.ident.separable` -- each shooting interval's residuals, continuity, their Jacobian
+and Hessian blocks -- at about 2.5 ns per instruction; on the Hot Rod one interval's Hessian block
+is 33 673 instructions, and the Hessian is 65 % of the solve.  The same expression graph written as
+C by CasADi's code generator and compiled with ``-O1`` runs the Hot Rod's IPOPT solve in 0.034 s
+instead of 0.115 s (docs/fit.md, "Compiled kernels").
+
+What is compiled.  The kernels mapped over at least :data:`MIN_INSTANCES` instances (the intervals
+of full length): the record's last, shorter interval, the initial condition and the inequalities
+stay in the virtual machine, where they cost nothing.  Kernels do not depend on the record's length,
+so one library serves every log of the same model shape (model, hold, initial condition, RK4
+steps, node spacing, delay window, Hessian).  A value kernel carries its reverse derivative, which
+the objective's gradient and IPOPT's final multipliers take through it.
+
+When (``HOTROD_FIT_KERNELS`` in the environment):
+
+* ``auto`` (the default): a library in the cache (:mod:`hotrod_nlp.compiled`) is used at any record
+  length.  A fit of at least :data:`BACKGROUND_MIN_SAMPLES` samples that finds none starts its
+  compile in the background (a detached ``cc``: about 25 s for the SOPDT's kernels) and evaluates in
+  the virtual machine meanwhile; later fits of the same shape, in this process or another, use it.
+  Shorter records never start a compile: their whole fit costs less than the compile.
+* ``now``: compile in the foreground when the library is missing (benchmarks; tests).
+* ``off``: never compile, never load.
+
+``HOTROD_NO_NATIVE=1`` or no C compiler: ``off``.
+
+Checked before use.  Each compiled kernel is evaluated once beside its SX function at a fixed
+pseudo-random point; a difference beyond :data:`CHECK_RTOL` (or a sparsity that differs) drops the
+whole library for this NLP, which then runs in the virtual machine.  The generated C performs the
+virtual machine's operations in its order, compiled without fast-math or contraction, so a fit
+agrees with the virtual machine's to round-off (tests/test_kernels.py).
+
+The cache key is the kernels' value functions (serialised), the derivation code of
+:mod:`~hotrod_nlp.ident.separable`, each kernel's size, CasADi's version and the flags: generating
+the C text itself (0.15 s for the SOPDT) is left for when a compile is needed.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import inspect
+import os
+
+import casadi as ca
+import numpy as np
+
+from hotrod_nlp import compiled
+from hotrod_nlp.ident import separable
+
+__all__ = ["MODES", "MIN_INSTANCES", "BACKGROUND_MIN_SAMPLES", "KERNEL_FLAGS", "kernel_mode", "kernel_compiler",
+           "KernelCompiler"]
+
+#: ``HOTROD_FIT_KERNELS`` values (module docstring, "When").
+MODES = ("auto", "now", "off")
+#: Fewest instances for a kernel to be compiled: below it the virtual machine's cost is negligible
+#: (the Hot Rod's 82 full intervals are above; its last interval, 1 instance, is below).
+MIN_INSTANCES = 32
+#: Fewest samples for which ``auto`` starts a background compile (a day of 10 s data is 8 640): a fit
+#: of 20 000 samples spends about 2 s evaluating kernels, so the compile pays back within a few fits.
+BACKGROUND_MIN_SAMPLES = 20_000
+#: Flags: ``-O1`` is 3.4x faster than the virtual machine on the Hot Rod's Hessian kernel, ``-O2`` no
+#: faster and slower to compile, ``-O0`` 1.3x; IEEE-exact (no reassociation, no fused multiply-add).
+KERNEL_FLAGS = ("-O1", "-fPIC", "-shared", "-fno-fast-math", "-ffp-contract=off")
+#: Seconds a foreground compile (``now``) may take before the virtual machine is used instead.
+FOREGROUND_TIMEOUT_S = 300
+#: Relative (and, below 1, absolute) difference allowed between a compiled kernel and its SX function
+#: at the check point: round-off of a few thousand operations, far below any fit's tolerance.
+CHECK_RTOL = 1e-9
+_STEM = "fit_kernels"
+_ENVIRONMENT = "HOTROD_FIT_KERNELS"
+
+
+def kernel_mode() -> str:
+    """The mode in force: ``HOTROD_FIT_KERNELS`` (default ``auto``), ``off`` without a C compiler or
+    with ``HOTROD_NO_NATIVE=1``; an unknown value is ``auto``."""
+    if not compiled.native_enabled() or compiled.compiler() is None:
+        return "off"
+    mode = os.environ.get(_ENVIRONMENT, "auto").strip().lower()
+    return mode if mode in MODES else "auto"
+
+
+def _name(i: int) -> str:
+    return f"hotrod_fit_k{i}"
+
+
+def _fingerprint(kernels) -> str:
+    """The cache key of ``kernels`` (module docstring): what determines their generated C."""
+    digest = hashlib.sha256()
+    digest.update(ca.__version__.encode())
+    digest.update(inspect.getsource(separable._jacobian_kernel).encode())
+    digest.update(inspect.getsource(separable._hessian_kernel).encode())
+    serialised: dict = {}
+    for k in kernels:
+        e = k.element
+        for function in (e.function, e.residual):
+            if function is not None and id(function) not in serialised:
+                serialised[id(function)] = hashlib.sha256(function.serialize().encode()).hexdigest()
+        residual = serialised.get(id(e.residual), "") if e.residual is not None else ""
+        f = k.function
+        digest.update(f"{k.kind}|{f.n_instructions()}|{f.sz_w()}|{serialised[id(e.function)]}|{residual}\n".encode())
+    return digest.hexdigest()
+
+
+def _source(kernels) -> str:
+    """The C text of ``kernels``, renamed ``hotrod_fit_k<i>``, value kernels with their reverse."""
+    gen = ca.CodeGenerator("hotrod_fit_kernels", {"with_header": False})
+    for i, k in enumerate(kernels):
+        f = k.function
+        symbols = f.sx_in()
+        renamed = ca.Function(_name(i), symbols, f.call(symbols))
+        gen.add(renamed)
+        if k.kind == "value":
+            gen.add(renamed.reverse(1))
+    return gen.dump()
+
+
+def _agrees(external: ca.Function, reference: ca.Function, rng) -> bool:
+    """Whether ``external`` has ``reference``'s signature and values at one pseudo-random point."""
+    if external.n_in() != reference.n_in() or external.n_out() != reference.n_out():
+        return False
+    for j in range(reference.n_in()):
+        if external.sparsity_in(j) != reference.sparsity_in(j):
+            return False
+    for j in range(reference.n_out()):
+        if external.sparsity_out(j) != reference.sparsity_out(j):
+            return False
+    point = [rng.uniform(0.5, 1.5, reference.size_in(j)) for j in range(reference.n_in())]
+    got, want = external.call(point), reference.call(point)
+    for a, b in zip(got, want):
+        a, b = np.asarray(a, float), np.asarray(b, float)
+        if not np.allclose(a, b, rtol=CHECK_RTOL, atol=CHECK_RTOL, equal_nan=True):
+            return False
+    return True
+
+
+def _load(path, kernels) -> list | None:
+    """The compiled kernels of the library at ``path``, or None if any is missing or disagrees."""
+    rng = np.random.default_rng(20261215)
+    out = []
+    for i, k in enumerate(kernels):
+        try:
+            external = ca.external(_name(i), str(path))
+        except RuntimeError:
+            return None
+        if not _agrees(external, k.function, rng):
+            return None
+        out.append(external)
+    return out
+
+
+class KernelCompiler:
+    """The ``compile_kernels`` hook of :class:`~hotrod_nlp.ident.separable.SeparableNLP` for a record of
+    ``n_samples`` in ``mode`` (module docstring); ``compiled`` counts the kernels it replaced."""
+
+    def __init__(self, n_samples: int, mode: str):
+        self.n_samples, self.mode, self.compiled = int(n_samples), mode, 0
+
+    def __call__(self, kernels) -> list:
+        functions = [k.function for k in kernels]
+        chosen = [i for i, k in enumerate(kernels) if k.instances >= MIN_INSTANCES]
+        if not chosen:
+            return functions
+        picked = [kernels[i] for i in chosen]
+        path = compiled.library(_STEM, lambda: _source(picked), KERNEL_FLAGS, key=_fingerprint(picked),
+                                compile_now=self.mode == "now",
+                                background=self.mode == "auto" and self.n_samples >= BACKGROUND_MIN_SAMPLES,
+                                timeout=FOREGROUND_TIMEOUT_S)
+        loaded = _load(path, picked) if path is not None else None
+        if loaded is None:
+            return functions
+        for i, external in zip(chosen, loaded):
+            functions[i] = external
+        self.compiled = len(loaded)
+        return functions
+
+
+def kernel_compiler(n_samples: int, mode: str | None = None) -> KernelCompiler | None:
+    """The hook for a record of ``n_samples`` (:class:`KernelCompiler`), or None in mode ``off``."""
+    mode = kernel_mode() if mode is None else mode
+    if mode not in MODES:
+        raise ValueError(f"kernel mode {mode!r}: one of {', '.join(MODES)}")
+    return None if mode == "off" else KernelCompiler(n_samples, mode)
