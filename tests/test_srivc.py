@@ -315,3 +315,44 @@ def test_without_a_compiler_the_numpy_scan_runs(monkeypatch, hotrod_log, hotrod_
     r = srivc.srivc(hotrod_log)
     for key in ("gain", "tau1", "tau2", "dead_time", "ambient", "mse"):
         assert getattr(r, key) == pytest.approx(getattr(hotrod_srivc, key), rel=1e-9), key
+
+
+def _loop_filter(d, w, y, n_samples):
+    """The exact sampled filter ``d`` run sample by sample from rest (the recursions of
+    srivc._Discrete's docstring, written out): each row of ``w`` held between samples and delayed
+    by the fraction of ``d`` (x_k = Phi x_(k-1) + zoh0 w_(k-1) + zoh1 w_(k-2)), ``y`` linear between
+    samples (x_k = Phi x_(k-1) + foh0 y_(k-1) + foh1 y_k), and the free response x_k = Phi^k g."""
+    out = []
+    for row in range(w.shape[0] + 2):
+        state, states = np.zeros(d.g.size), np.zeros((d.g.size, n_samples))
+        for k in range(n_samples):
+            if row < w.shape[0]:
+                c = (d.zoh0 * w[row, k - 1] if k >= 1 else 0.0) + (d.zoh1 * w[row, k - 2] if k >= 2 else 0.0)
+            elif row == w.shape[0]:
+                c = d.foh0 * y[k - 1] + d.foh1 * y[k] if k >= 1 else 0.0
+            else:
+                c = d.g if k == 0 else 0.0
+            state = d.Phi @ state + c
+            states[:, k] = state
+        out.append(states)
+    return np.array(out)
+
+
+@pytest.mark.parametrize("native", [True, False], ids=["compiled", "numpy"])
+def test_filters_are_the_sampled_recursions(native, monkeypatch):
+    # srivc._filter (the drives formed inside the C recursion, or built in numpy and scanned) against
+    # the recursions run sample by sample in Python: the prefilter 1/A of a FOPDT and a SOPDT and the
+    # instrument's 1/A^2 (4 states), at a delay fraction of 0.3, on two random inputs and a random PV;
+    # tolerance 1e-12 relative to the largest state (round-off of the doubling scan over 300 samples)
+    if native and not srivc.native_scan_available():
+        pytest.skip("no C compiler here: the numpy filters run (the other case)")
+    if not native:
+        monkeypatch.setattr(srivc, "_SCAN", [None])
+    rng = np.random.default_rng(5)
+    lags = np.poly([-1 / 40, -1 / 9])
+    for poly in (np.poly([-1 / 30]), lags, np.convolve(lags, lags)):
+        d, = srivc._discretise_many([poly], 1.0, 0.3)
+        w, y = rng.normal(size=(2, 300)), rng.normal(size=300)
+        loop = _loop_filter(d, w, y, 300)
+        got = srivc._filter(d, w, y, impulse=True)
+        assert got == pytest.approx(loop, rel=1e-12, abs=1e-12 * np.max(np.abs(loop))), poly.size - 1

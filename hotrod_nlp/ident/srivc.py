@@ -248,7 +248,7 @@ def state_scan(Phi: np.ndarray, drive: np.ndarray) -> np.ndarray:
     return s
 
 
-def _doubling_scan(P: np.ndarray, drive: np.ndarray) -> np.ndarray:
+def _doubling_scan(P: np.ndarray, drive: np.ndarray, copy: bool = True) -> np.ndarray:
     r""":func:`state_scan` in numpy, every sample at once: the fallback without the C recursion.
 
     A doubling (Hillis & Steele 1986) scan: after the pass with offset :math:`d` every :math:`s_k`
@@ -256,8 +256,9 @@ def _doubling_scan(P: np.ndarray, drive: np.ndarray) -> np.ndarray:
     passes give the recursion exactly (in place of ``N`` Python steps, and without ``scipy.signal``,
     whose import costs more than a whole ``hotrod fit``).  The scan stops early when every entry of
     the power of :math:`\Phi` is below :data:`_SCAN_FLOOR` (the rest would add only below round-off).
+    ``copy`` False scans a float array ``drive`` in place.
     """
-    s = np.array(drive, dtype=float)
+    s = np.array(drive, dtype=float) if copy else drive
     P = np.asarray(P, dtype=float)
     n_samples = s.shape[-1]
     d = 1
@@ -305,7 +306,7 @@ SCAN_N(3)
 SCAN_N(4)
 
 /* s_k = Phi s_(k-1) + c_k, s_(-1) = 0, for batch rows of n states and n_samples samples each
-   (c and s: batch x n x n_samples, C order; Phi: n x n, C order); n from 1 to %d. */
+   (c and s: batch x n x n_samples, C order; Phi: n x n, C order); n from 1 to %(states)d. */
 void hotrod_state_scan(long batch, long n, long n_samples, const double *Phi, const double *c, double *s) {
     switch (n) {
     case 1: scan_1(batch, n_samples, Phi, c, s); break;
@@ -314,29 +315,112 @@ void hotrod_state_scan(long batch, long n, long n_samples, const double *Phi, co
     case 4: scan_4(batch, n_samples, Phi, c, s); break;
     }
 }
-""" % NATIVE_SCAN_STATES
 
-_SCAN: list = []   # [the compiled function or None] once looked up (the first state_scan of the process)
+/* The same recursion with the drive made from one signal per row: c_k = a v_(k-p) + b v_(k-q) from
+   sample k0 on (0 before it), a term whose sample is before the record left out.  The sums and
+   products are those of the drive built in numpy and scanned above, one by one. */
+#define FILTER_N(NN) \
+static void filter_##NN(long rows, long N, const double *Phi, const double *gains, const long *lags, \
+                        const double *v, double *s) { \
+    double P[NN * NN]; \
+    for (int q = 0; q < NN * NN; q++) P[q] = Phi[q]; \
+    for (long r0 = 0; r0 < rows; r0 += SCAN_GROUP) { \
+        long g = rows - r0 < SCAN_GROUP ? rows - r0 : SCAN_GROUP, head = 0; \
+        double x[SCAN_GROUP][NN], a[SCAN_GROUP][NN], b[SCAN_GROUP][NN]; \
+        long lp[SCAN_GROUP], lq[SCAN_GROUP], lk[SCAN_GROUP]; \
+        for (long r = 0; r < g; r++) { \
+            for (int i = 0; i < NN; i++) { \
+                x[r][i] = 0.0; \
+                a[r][i] = gains[(r0 + r) * 2 * NN + i]; \
+                b[r][i] = gains[(r0 + r) * 2 * NN + NN + i]; \
+            } \
+            lp[r] = lags[3 * (r0 + r)]; lq[r] = lags[3 * (r0 + r) + 1]; lk[r] = lags[3 * (r0 + r) + 2]; \
+            if (lp[r] > head) head = lp[r]; \
+            if (lq[r] > head) head = lq[r]; \
+            if (lk[r] > head) head = lk[r]; \
+        } \
+        if (head > N) head = N; \
+        for (long k = 0; k < head; k++) { \
+            for (long r = 0; r < g; r++) { \
+                const double *vr = v + (r0 + r) * N; \
+                double *sr = s + (r0 + r) * NN * N; \
+                int use_p = k >= lk[r] && k >= lp[r], use_q = k >= lk[r] && k >= lq[r]; \
+                double xn[NN]; \
+                for (int i = 0; i < NN; i++) { \
+                    double t = P[i * NN] * x[r][0], c = 0.0; \
+                    for (int j = 1; j < NN; j++) t = t + P[i * NN + j] * x[r][j]; \
+                    if (use_p && use_q) c = a[r][i] * vr[k - lp[r]] + b[r][i] * vr[k - lq[r]]; \
+                    else if (use_p) c = a[r][i] * vr[k - lp[r]]; \
+                    else if (use_q) c = b[r][i] * vr[k - lq[r]]; \
+                    xn[i] = t + c; \
+                } \
+                for (int i = 0; i < NN; i++) { x[r][i] = xn[i]; sr[i * N + k] = xn[i]; } \
+            } \
+        } \
+        for (long k = head; k < N; k++) { \
+            for (long r = 0; r < g; r++) { \
+                const double *vr = v + (r0 + r) * N; \
+                double *sr = s + (r0 + r) * NN * N; \
+                double vp = vr[k - lp[r]], vq = vr[k - lq[r]]; \
+                double xn[NN]; \
+                for (int i = 0; i < NN; i++) { \
+                    double t = P[i * NN] * x[r][0]; \
+                    for (int j = 1; j < NN; j++) t = t + P[i * NN + j] * x[r][j]; \
+                    xn[i] = t + (a[r][i] * vp + b[r][i] * vq); \
+                } \
+                for (int i = 0; i < NN; i++) { x[r][i] = xn[i]; sr[i * N + k] = xn[i]; } \
+            } \
+        } \
+    } \
+}
+FILTER_N(1)
+FILTER_N(2)
+FILTER_N(3)
+FILTER_N(4)
+
+/* rows x n x n_samples states s of the drives c_k = a v_(k-p) + b v_(k-q), k >= k0, of the signals v
+   (rows x n_samples); gains: rows x 2 x n (a, b); lags: rows x 3 (p, q, k0); n from 1 to %(states)d. */
+void hotrod_filter(long rows, long n, long n_samples, const double *Phi, const double *gains, const long *lags,
+                   const double *v, double *s) {
+    switch (n) {
+    case 1: filter_1(rows, n_samples, Phi, gains, lags, v, s); break;
+    case 2: filter_2(rows, n_samples, Phi, gains, lags, v, s); break;
+    case 3: filter_3(rows, n_samples, Phi, gains, lags, v, s); break;
+    case 4: filter_4(rows, n_samples, Phi, gains, lags, v, s); break;
+    }
+}
+""" % {"states": NATIVE_SCAN_STATES}
+
+_SCAN: list = []   # [(scan, filter) compiled functions, or None] once looked up (the first use in the process)
 
 
 def _load_scan():
-    """The compiled ``hotrod_state_scan``, or None (no compiler, ``HOTROD_NO_NATIVE=1``, a failed compile)."""
+    """The compiled ``(hotrod_state_scan, hotrod_filter)``, or None (no compiler, ``HOTROD_NO_NATIVE=1``,
+    a failed compile)."""
     path = compiled.library("srivc_scan", _SCAN_SOURCE, _C_FLAGS)
     if path is None:
         return None
     try:
-        func = ctypes.CDLL(str(path)).hotrod_state_scan
+        library = ctypes.CDLL(str(path))
+        scan, filt = library.hotrod_state_scan, library.hotrod_filter
     except (OSError, AttributeError):
         return None
-    func.argtypes = [ctypes.c_long, ctypes.c_long, ctypes.c_long, ctypes.c_void_p, ctypes.c_void_p, ctypes.c_void_p]
-    func.restype = None
-    return func
+    scan.argtypes = [ctypes.c_long] * 3 + [ctypes.c_void_p] * 3
+    filt.argtypes = [ctypes.c_long] * 3 + [ctypes.c_void_p] * 5
+    scan.restype = filt.restype = None
+    return scan, filt
 
 
-def _scan_function():
+def _native():
     if not _SCAN:
         _SCAN.append(_load_scan())
     return _SCAN[0]
+
+
+def _scan_function():
+    """The compiled state scan, or None."""
+    funcs = _native()
+    return None if funcs is None else funcs[0]
 
 
 def native_scan_available() -> bool:
@@ -424,6 +508,46 @@ def _impulse_drive(d: _Discrete, n_samples: int) -> np.ndarray:
     c = np.zeros((d.g.size, n_samples))
     c[:, 0] = d.g
     return c
+
+
+# hotrod_filter's lags (p, q, k0) of each kind of row: c_k = a v_(k-p) + b v_(k-q) from sample k0 on
+_ZOH_LAGS = (1, 2, 1)       # a = zoh0, b = zoh1: the input held over the interval, delayed by phi h
+_FOH_LAGS = (1, 0, 1)       # a = foh0, b = foh1: the signal linear between samples, c_0 = 0
+_IMPULSE_LAGS = (0, 0, 0)   # a = g, b = 0, v the unit impulse: x_k = Phi^k g
+
+
+def _filter(d: _Discrete, w: np.ndarray, y: np.ndarray | None = None, impulse: bool = False) -> np.ndarray:
+    """The states ``(rows, n, N)`` of the filter ``d`` driven by each row of ``w`` held between samples
+    (:func:`_zoh_drive`), then by ``y`` linear between samples (:func:`_foh_drive`, if given), then
+    its free response (:func:`_impulse_drive`, if ``impulse``).
+
+    With the C recursion the drives are formed inside it, sample by sample (the same products and
+    sums as the numpy drives, without their ``rows x n x N`` arrays); otherwise the numpy drives
+    are built and scanned by :func:`_doubling_scan`.
+    """
+    n, n_samples = d.g.size, w.shape[1]
+    funcs = _native() if 1 <= n <= NATIVE_SCAN_STATES else None
+    if funcs is None:
+        parts = [_zoh_drive(d, w)] + ([_foh_drive(d, y)[None]] if y is not None else []) + (
+            [_impulse_drive(d, n_samples)[None]] if impulse else [])
+        return _doubling_scan(d.Phi, np.concatenate(parts), copy=False)
+    rows = w.shape[0] + (y is not None) + bool(impulse)
+    v = np.zeros((rows, n_samples))
+    gains = np.zeros((rows, 2, n))
+    lags = np.zeros((rows, 3), dtype=np.int64)
+    v[:w.shape[0]] = w
+    gains[:w.shape[0]] = (d.zoh0, d.zoh1)
+    lags[:w.shape[0]] = _ZOH_LAGS
+    row = w.shape[0]
+    if y is not None:
+        v[row], gains[row], lags[row] = y, (d.foh0, d.foh1), _FOH_LAGS
+        row += 1
+    if impulse:
+        v[row, 0], gains[row, 0], lags[row] = 1.0, d.g, _IMPULSE_LAGS
+    P = np.ascontiguousarray(d.Phi, dtype=float)
+    s = np.empty((rows, n, n_samples))
+    funcs[1](rows, n, n_samples, P.ctypes.data, gains.ctypes.data, lags.ctypes.data, v.ctypes.data, s.ctypes.data)
+    return s
 
 
 @dataclass(frozen=True)
@@ -559,33 +683,24 @@ class _Workspace:
             out[row, k:] = filtered[1, :filtered.shape[-1] - k]
         return out
 
-    def filter_drive(self, poly, level: float, d: _Discrete, m: int) -> tuple:
-        r"""``(drive, finish)``: the :func:`state_scan` drive of the prefilter ``1/poly`` (:class:`_Discrete`
-        ``d``) for ``PV - level`` linear between samples, the delayed inputs ``w`` and (``free``) the
-        free response; ``finish(states)`` gives ``(yf, uf, free)``: ``yf`` the states and n-th
+    def filtered(self, poly, level: float, d: _Discrete, m: int) -> tuple:
+        r"""``(yf, uf, free)``: the prefilter ``1/poly`` (:class:`_Discrete` ``d``, :func:`_filter`) of
+        ``PV - level`` linear between samples, of the delayed inputs ``w`` and (``free``) its free
+        response: ``yf`` the states and n-th
         derivative of the PV (``n + 1`` rows, the last ``y - poly[1:] . x``), ``uf`` one row per
         input, ``free`` the free response's ``n`` rows (None without ``free``); zero initial state.
         ``yf`` is kept per (polynomial, level): every run's first iteration starts from the same."""
         key = (poly.tobytes(), level)
-        cached = self._pv.get(key)
+        yf = self._pv.get(key)
         w = self.basis(m)
         n_in = w.shape[0]
-        parts = [_zoh_drive(d, w)]
         y = self.pv - level
-        if cached is None:
-            parts.append(_foh_drive(d, y)[None])
-        if self.free:
-            parts.append(_impulse_drive(d, y.size)[None])
-
-        def finish(states):
-            yf = cached
-            if yf is None:
-                x = states[n_in]
-                yf = np.concatenate([x, (y - poly[1:][::-1] @ x)[None]])
-                self._keep(self._pv, key, yf, _PV_CACHE_ENTRIES)
-            return yf, self.expand(states[:n_in, 0]), states[-1] if self.free else None
-
-        return np.concatenate(parts), finish
+        states = _filter(d, w, y if yf is None else None, self.free)
+        if yf is None:
+            x = states[n_in]
+            yf = np.concatenate([x, (y - poly[1:][::-1] @ x)[None]])
+            self._keep(self._pv, key, yf, _PV_CACHE_ENTRIES)
+        return yf, self.expand(states[:n_in, 0]), states[-1] if self.free else None
 
 
 def _output_error_linear(ws: _Workspace, poly, dead_time) -> tuple:
@@ -595,8 +710,7 @@ def _output_error_linear(ws: _Workspace, poly, dead_time) -> tuple:
     m, phi = _split_delay(dead_time, ws.h)
     d, = ws.discrete([poly], phi)
     w = ws.basis(m)
-    parts = [_zoh_drive(d, w)] + ([_impulse_drive(d, ws.u.size)[None]] if ws.free else [])
-    states = state_scan(d.Phi, np.concatenate(parts))
+    states = _filter(d, w, impulse=ws.free)
     inputs = ws.expand(states[:w.shape[0], 0])
     cols = [inputs.T, np.ones((ws.u.size, 1))]
     if ws.free:
@@ -608,23 +722,18 @@ def _output_error_linear(ws: _Workspace, poly, dead_time) -> tuple:
     return float(coef[0]), coef[1:k].copy(), float(coef[k]), coef[k + 1:].copy(), float(np.mean(err * err))
 
 
-def _instrument_drive(weights, w, ic, dd: _Discrete, order) -> tuple:
-    """``(drive, finish)``: the :func:`state_scan` drive of the prefiltered noise-free model output, and
-    ``finish(states)`` giving its derivatives 0 .. order-1 (rows): ``p^i / A^2`` of the model's
-    input (exact ZOH; ``w`` the inputs shifted by whole samples, ``dd`` the filters of ``A^2``)
+def _instrument(weights, w, ic, dd: _Discrete, order) -> np.ndarray:
+    """The prefiltered noise-free model output's derivatives 0 .. order-1 (rows): ``p^i / A^2`` of the
+    model's input (exact ZOH; ``w`` the inputs shifted by whole samples, ``dd`` the filters of ``A^2``)
     plus, with a free initial state, ``sum_q c_q p^(i+q) / A^2`` impulses."""
     free = ic is not None and ic.size
-    parts = [_zoh_drive(dd, (weights @ w)[None, :])] + ([_impulse_drive(dd, w.shape[1])[None]] if free else [])
-
-    def finish(states):
-        xf = states[0, :order]
-        if free:
-            imp = states[1]
-            for i in range(order):
-                xf[i] = xf[i] + sum(c * imp[i + q] for q, c in enumerate(ic))
-        return xf
-
-    return np.concatenate(parts), finish
+    states = _filter(dd, (weights @ w)[None, :], impulse=bool(free))
+    xf = states[0, :order]
+    if free:
+        imp = states[1]
+        for i in range(order):
+            xf[i] = xf[i] + sum(c * imp[i + q] for q, c in enumerate(ic))
+    return xf
 
 
 def _iterate(ws: _Workspace, order, dead_time, poly0, max_iter, warm=(), tolerance: float = TOLERANCE) -> _Run:
@@ -650,12 +759,10 @@ def _iterate(ws: _Workspace, order, dead_time, poly0, max_iter, warm=(), toleran
             d, = ws.discrete([poly], phi)
         else:
             d, dd = ws.discrete([poly, np.convolve(poly, poly)], phi)
-        drive, finish = ws.filter_drive(poly, level, d, m)
-        yf, uf, free = finish(state_scan(d.Phi, drive))
+        yf, uf, free = ws.filtered(poly, level, d, m)
         if weights is not None:
             # the instrument: the model's own output prefiltered by 1/A (module docstring)
-            drive2, finish2 = _instrument_drive(weights, w, ic, dd, order)
-            xf = finish2(state_scan(dd.Phi, drive2))
+            xf = _instrument(weights, w, ic, dd, order)
         tail = [uf, ws.step[None, :]] + ([free] if ws.free else [])
         # the regressors, one per row: -y_f^(n-1) .. -y_f, the inputs' u_f, the level's step, the free response
         Phi = np.concatenate([-yf[order - 1::-1]] + tail)
