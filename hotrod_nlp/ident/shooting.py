@@ -519,7 +519,7 @@ def _arx_start(log, model: Model, *, ic: str = "steady", load=None) -> dict:
     # the CV rises) starts from a negative gain
     arx_mse = math.inf
     try:
-        best = arx_search.search_arx_checked(log, T_values, d_values).best
+        best = _searched_arx(log, T_values, d_values)
         start, arx_mse = dict(best.continuous_start()), float(best.mse_1s)
     except HotrodError:
         # no physical ARX model on any (T, d): a crude start from the record itself
@@ -532,6 +532,23 @@ def _arx_start(log, model: Model, *, ic: str = "steady", load=None) -> dict:
     start, _source, _res = srivc.choose_start(log, model, start, arx_mse, load_segment=segment,
                                               ic="free" if ic == "free" else "steady")
     return start
+
+
+# The last ARX search's (log, grid, best): the steady and free fits of ``ic="auto"`` and the
+# diagnosis' refits start on the same log, and the search is a pure function of the log's arrays
+# (immutable) and the grid -- 1.1 s of a 86 400-sample fit, done once instead of twice.
+_LAST_ARX_SEARCH: list = []
+
+
+def _searched_arx(log, T_values, d_values):
+    """``search_arx_checked(log, T_values, d_values).best``, the last search's when it was on this log
+    object with this grid (:data:`_LAST_ARX_SEARCH`)."""
+    grid = (tuple(T_values), tuple(d_values))
+    if _LAST_ARX_SEARCH and _LAST_ARX_SEARCH[0] is log and _LAST_ARX_SEARCH[1] == grid:
+        return _LAST_ARX_SEARCH[2]
+    best = arx_search.search_arx_checked(log, T_values, d_values).best
+    _LAST_ARX_SEARCH[:] = [log, grid, best]
+    return best
 
 
 def _arx_shape_for(model: Model, start: dict) -> dict:
