@@ -317,15 +317,19 @@ def test_without_a_compiler_the_numpy_scan_runs(monkeypatch, hotrod_log, hotrod_
         assert getattr(r, key) == pytest.approx(getattr(hotrod_srivc, key), rel=1e-9), key
 
 
-def _loop_filter(d, w, y, n_samples):
-    """The exact sampled filter ``d`` run sample by sample from rest (the recursions of
-    srivc._Discrete's docstring, written out): each row of ``w`` held between samples and delayed
-    by the fraction of ``d`` (x_k = Phi x_(k-1) + zoh0 w_(k-1) + zoh1 w_(k-2)), ``y`` linear between
-    samples (x_k = Phi x_(k-1) + foh0 y_(k-1) + foh1 y_k), and the free response x_k = Phi^k g."""
+def _loop_filter(d, w, y, n_samples, start):
+    """The exact sampled filter ``d`` run sample by sample (the recursions of srivc._Discrete's
+    docstring, written out): each row of ``w`` held between samples and delayed by the fraction of
+    ``d`` (x_k = Phi x_(k-1) + zoh0 w_(k-1) + zoh1 w_(k-2)) from x_0 = ``start``, ``y`` linear between
+    samples (x_k = Phi x_(k-1) + foh0 y_(k-1) + foh1 y_k) from rest, and the free response x_k = Phi^k g."""
     out = []
     for row in range(w.shape[0] + 2):
         state, states = np.zeros(d.g.size), np.zeros((d.g.size, n_samples))
         for k in range(n_samples):
+            if k == 0 and row < w.shape[0]:
+                state = start.copy()
+                states[:, 0] = state
+                continue
             if row < w.shape[0]:
                 c = (d.zoh0 * w[row, k - 1] if k >= 1 else 0.0) + (d.zoh1 * w[row, k - 2] if k >= 2 else 0.0)
             elif row == w.shape[0]:
@@ -342,8 +346,9 @@ def _loop_filter(d, w, y, n_samples):
 def test_filters_are_the_sampled_recursions(native, monkeypatch):
     # srivc._filter (the drives formed inside the C recursion, or built in numpy and scanned) against
     # the recursions run sample by sample in Python: the prefilter 1/A of a FOPDT and a SOPDT and the
-    # instrument's 1/A^2 (4 states), at a delay fraction of 0.3, on two random inputs and a random PV;
-    # tolerance 1e-12 relative to the largest state (round-off of the doubling scan over 300 samples)
+    # instrument's 1/A^2 (4 states), at a delay fraction of 0.3, on two random inputs (from a random
+    # state) and a random PV; tolerance 1e-12 relative to the largest state (round-off of the doubling
+    # scan over 300 samples).  keep=1 defines the inputs' first state only: the same numbers there
     if native and not srivc.native_scan_available():
         pytest.skip("no C compiler here: the numpy filters run (the other case)")
     if not native:
@@ -352,7 +357,23 @@ def test_filters_are_the_sampled_recursions(native, monkeypatch):
     lags = np.poly([-1 / 40, -1 / 9])
     for poly in (np.poly([-1 / 30]), lags, np.convolve(lags, lags)):
         d, = srivc._discretise_many([poly], 1.0, 0.3)
-        w, y = rng.normal(size=(2, 300)), rng.normal(size=300)
-        loop = _loop_filter(d, w, y, 300)
-        got = srivc._filter(d, w, y, impulse=True)
-        assert got == pytest.approx(loop, rel=1e-12, abs=1e-12 * np.max(np.abs(loop))), poly.size - 1
+        w, y, start = rng.normal(size=(2, 300)), rng.normal(size=300), rng.normal(size=poly.size - 1)
+        loop = _loop_filter(d, w, y, 300, start)
+        tol = dict(rel=1e-12, abs=1e-12 * np.max(np.abs(loop)))
+        assert srivc._filter(d, w, y, impulse=True, start=start) == pytest.approx(loop, **tol), poly.size - 1
+        assert srivc._filter(d, w, start=start, keep=1)[:, 0] == pytest.approx(loop[:2, 0], **tol)
+
+
+def test_instrument_with_a_free_initial_state():
+    # the instrument of ic="free" (the model output prefiltered by 1/A^2, p^i/A^2 of the input plus
+    # sum_q c_q p^(i+q)/A^2 of the impulse) is run as one ZOH row started from z = sum_q c_q F^q g;
+    # truth: the two parts run separately sample by sample and summed as the formula says
+    # (_loop_filter); tolerance 1e-12 relative to the largest value (round-off over 300 samples)
+    rng = np.random.default_rng(8)
+    lags = np.poly([-1 / 40, -1 / 9])
+    dd, = srivc._discretise_many([np.convolve(lags, lags)], 1.0, 0.6)
+    w, ic, weights = rng.normal(size=(1, 300)), np.array([2.5, -40.0]), np.array([0.7])
+    loop = _loop_filter(dd, weights[0] * w, np.zeros(300), 300, np.zeros(4))
+    truth = np.array([loop[0, i] + sum(c * loop[2, i + q] for q, c in enumerate(ic)) for i in range(2)])
+    got = srivc._instrument(weights, w, ic, dd, 2)
+    assert got == pytest.approx(truth, rel=1e-12, abs=1e-12 * np.max(np.abs(truth)))

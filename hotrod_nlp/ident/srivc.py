@@ -316,59 +316,49 @@ void hotrod_state_scan(long batch, long n, long n_samples, const double *Phi, co
     }
 }
 
-/* The same recursion with the drive made from one signal per row: c_k = a v_(k-p) + b v_(k-q) from
-   sample k0 on (0 before it), a term whose sample is before the record left out.  The sums and
-   products are those of the drive built in numpy and scanned above, one by one. */
+/* The same recursion with the drive made from one signal per row, v (rows x (FILTER_PAD + n_samples),
+   FILTER_PAD zeros before the record): c_0 = z, and c_k = a v_(k-p) + b v_(k-q) for k >= 1 (p, q at
+   most FILTER_PAD), the products and the sum as in the numpy drives; only the first `keep` states
+   of a row are written.  gains: rows x 3 x n (a, b, z); lags: rows x 3 (p, q, keep). */
+#define FILTER_PAD 2
 #define FILTER_N(NN) \
 static void filter_##NN(long rows, long N, const double *Phi, const double *gains, const long *lags, \
                         const double *v, double *s) { \
     double P[NN * NN]; \
     for (int q = 0; q < NN * NN; q++) P[q] = Phi[q]; \
     for (long r0 = 0; r0 < rows; r0 += SCAN_GROUP) { \
-        long g = rows - r0 < SCAN_GROUP ? rows - r0 : SCAN_GROUP, head = 0; \
+        long g = rows - r0 < SCAN_GROUP ? rows - r0 : SCAN_GROUP; \
         double x[SCAN_GROUP][NN], a[SCAN_GROUP][NN], b[SCAN_GROUP][NN]; \
-        long lp[SCAN_GROUP], lq[SCAN_GROUP], lk[SCAN_GROUP]; \
+        const double *vp[SCAN_GROUP], *vq[SCAN_GROUP]; \
+        double *sr[SCAN_GROUP]; \
+        long keep[SCAN_GROUP]; \
+        if (N < 1) return; \
         for (long r = 0; r < g; r++) { \
+            const double *gr = gains + (r0 + r) * 3 * NN; \
+            const long *lr = lags + 3 * (r0 + r); \
+            for (int i = 0; i < NN; i++) { a[r][i] = gr[i]; b[r][i] = gr[NN + i]; } \
+            vp[r] = v + (r0 + r) * (N + FILTER_PAD) + FILTER_PAD - lr[0]; \
+            vq[r] = v + (r0 + r) * (N + FILTER_PAD) + FILTER_PAD - lr[1]; \
+            keep[r] = lr[2]; \
+            sr[r] = s + (r0 + r) * NN * N; \
             for (int i = 0; i < NN; i++) { \
-                x[r][i] = 0.0; \
-                a[r][i] = gains[(r0 + r) * 2 * NN + i]; \
-                b[r][i] = gains[(r0 + r) * 2 * NN + NN + i]; \
+                double t = P[i * NN] * 0.0; \
+                for (int j = 1; j < NN; j++) t = t + P[i * NN + j] * 0.0; \
+                x[r][i] = t + gr[2 * NN + i]; \
             } \
-            lp[r] = lags[3 * (r0 + r)]; lq[r] = lags[3 * (r0 + r) + 1]; lk[r] = lags[3 * (r0 + r) + 2]; \
-            if (lp[r] > head) head = lp[r]; \
-            if (lq[r] > head) head = lq[r]; \
-            if (lk[r] > head) head = lk[r]; \
+            for (int i = 0; i < keep[r]; i++) sr[r][i * N] = x[r][i]; \
         } \
-        if (head > N) head = N; \
-        for (long k = 0; k < head; k++) { \
+        for (long k = 1; k < N; k++) { \
             for (long r = 0; r < g; r++) { \
-                const double *vr = v + (r0 + r) * N; \
-                double *sr = s + (r0 + r) * NN * N; \
-                int use_p = k >= lk[r] && k >= lp[r], use_q = k >= lk[r] && k >= lq[r]; \
-                double xn[NN]; \
-                for (int i = 0; i < NN; i++) { \
-                    double t = P[i * NN] * x[r][0], c = 0.0; \
-                    for (int j = 1; j < NN; j++) t = t + P[i * NN + j] * x[r][j]; \
-                    if (use_p && use_q) c = a[r][i] * vr[k - lp[r]] + b[r][i] * vr[k - lq[r]]; \
-                    else if (use_p) c = a[r][i] * vr[k - lp[r]]; \
-                    else if (use_q) c = b[r][i] * vr[k - lq[r]]; \
-                    xn[i] = t + c; \
-                } \
-                for (int i = 0; i < NN; i++) { x[r][i] = xn[i]; sr[i * N + k] = xn[i]; } \
-            } \
-        } \
-        for (long k = head; k < N; k++) { \
-            for (long r = 0; r < g; r++) { \
-                const double *vr = v + (r0 + r) * N; \
-                double *sr = s + (r0 + r) * NN * N; \
-                double vp = vr[k - lp[r]], vq = vr[k - lq[r]]; \
+                double up = vp[r][k], uq = vq[r][k]; \
                 double xn[NN]; \
                 for (int i = 0; i < NN; i++) { \
                     double t = P[i * NN] * x[r][0]; \
                     for (int j = 1; j < NN; j++) t = t + P[i * NN + j] * x[r][j]; \
-                    xn[i] = t + (a[r][i] * vp + b[r][i] * vq); \
+                    xn[i] = t + (a[r][i] * up + b[r][i] * uq); \
                 } \
-                for (int i = 0; i < NN; i++) { x[r][i] = xn[i]; sr[i * N + k] = xn[i]; } \
+                for (int i = 0; i < NN; i++) x[r][i] = xn[i]; \
+                for (int i = 0; i < keep[r]; i++) sr[r][i * N + k] = xn[i]; \
             } \
         } \
     } \
@@ -378,8 +368,8 @@ FILTER_N(2)
 FILTER_N(3)
 FILTER_N(4)
 
-/* rows x n x n_samples states s of the drives c_k = a v_(k-p) + b v_(k-q), k >= k0, of the signals v
-   (rows x n_samples); gains: rows x 2 x n (a, b); lags: rows x 3 (p, q, k0); n from 1 to %(states)d. */
+/* rows x n x n_samples states s of the drives above (the states beyond a row's `keep` left as they
+   are); n from 1 to %(states)d. */
 void hotrod_filter(long rows, long n, long n_samples, const double *Phi, const double *gains, const long *lags,
                    const double *v, double *s) {
     switch (n) {
@@ -445,6 +435,7 @@ class _Discrete:
     zoh0: np.ndarray
     zoh1: np.ndarray
     g: np.ndarray
+    F: np.ndarray               # the continuous companion matrix (Phi = e^(F h))
 
 
 def _discretise_many(polys, h: float, phi: float) -> list:
@@ -464,6 +455,7 @@ def _discretise_many(polys, h: float, phi: float) -> list:
     size = max(poly.size for poly in polys) + 1
     taus = np.array([h, phi * h, (1.0 - phi) * h])[:, None, None]
     A = np.zeros((3 * len(polys), size, size))
+    companions = []
     for j, poly in enumerate(polys):
         # [[F, g], [0, 0]] (F the companion: ones above the diagonal, -poly reversed in its last row;
         # g = e_n) times each tau, zero-padded to one size (see _expm_many), and the FOH's ramp row
@@ -473,6 +465,7 @@ def _discretise_many(polys, h: float, phi: float) -> list:
         base[n - 1, :n] = -poly[1:][::-1]
         A[3 * j: 3 * j + 3] = base * taus
         A[3 * j, n, n + 1] = 1.0
+        companions.append(base[:n, :n])
     exps = _expm_stack(A)
     out = []
     for j, poly in enumerate(polys):
@@ -482,7 +475,8 @@ def _discretise_many(polys, h: float, phi: float) -> list:
         E, early, late = exps[3 * j: 3 * j + 3]
         gamma0, gamma1 = E[:n, n], E[:n, n + 1]
         out.append(_Discrete(Phi=E[:n, :n].copy(), foh0=gamma0 - gamma1, foh1=gamma1.copy(),
-                             zoh0=late[:n, n].copy(), zoh1=late[:n, :n] @ early[:n, n], g=g))
+                             zoh0=late[:n, n].copy(), zoh1=late[:n, :n] @ early[:n, n], g=g,
+                             F=companions[j]))
     return out
 
 
@@ -510,40 +504,51 @@ def _impulse_drive(d: _Discrete, n_samples: int) -> np.ndarray:
     return c
 
 
-# hotrod_filter's lags (p, q, k0) of each kind of row: c_k = a v_(k-p) + b v_(k-q) from sample k0 on
-_ZOH_LAGS = (1, 2, 1)       # a = zoh0, b = zoh1: the input held over the interval, delayed by phi h
-_FOH_LAGS = (1, 0, 1)       # a = foh0, b = foh1: the signal linear between samples, c_0 = 0
-_IMPULSE_LAGS = (0, 0, 0)   # a = g, b = 0, v the unit impulse: x_k = Phi^k g
+# hotrod_filter's lags (p, q) of each kind of row: c_k = a v_(k-p) + b v_(k-q) for k >= 1, c_0 = z
+_ZOH_LAGS = (1, 2)          # a = zoh0, b = zoh1: the input held over the interval, delayed by phi h
+_FOH_LAGS = (1, 0)          # a = foh0, b = foh1: the signal linear between samples
+_IMPULSE_LAGS = (0, 0)      # a = b = 0 (v zero), z = g: x_k = Phi^k g
+# the zero samples before the record in hotrod_filter's signals (the largest lag)
+_FILTER_PAD = 2
 
 
-def _filter(d: _Discrete, w: np.ndarray, y: np.ndarray | None = None, impulse: bool = False) -> np.ndarray:
+def _filter(d: _Discrete, w: np.ndarray, y: np.ndarray | None = None, impulse: bool = False, *,
+            start: np.ndarray | None = None, keep: int | None = None) -> np.ndarray:
     """The states ``(rows, n, N)`` of the filter ``d`` driven by each row of ``w`` held between samples
-    (:func:`_zoh_drive`), then by ``y`` linear between samples (:func:`_foh_drive`, if given), then
-    its free response (:func:`_impulse_drive`, if ``impulse``).
+    (:func:`_zoh_drive`; from the state ``start`` at the first sample, default zero), then by ``y``
+    linear between samples (:func:`_foh_drive`, if given), then its free response
+    (:func:`_impulse_drive`, if ``impulse``).  Of the rows of ``w`` only the first ``keep`` states
+    (default all) are defined.
 
     With the C recursion the drives are formed inside it, sample by sample (the same products and
     sums as the numpy drives, without their ``rows x n x N`` arrays); otherwise the numpy drives
     are built and scanned by :func:`_doubling_scan`.
     """
     n, n_samples = d.g.size, w.shape[1]
-    funcs = _native() if 1 <= n <= NATIVE_SCAN_STATES else None
+    n_w = w.shape[0]
+    funcs = _native() if 1 <= n <= NATIVE_SCAN_STATES and n_samples else None
     if funcs is None:
         parts = [_zoh_drive(d, w)] + ([_foh_drive(d, y)[None]] if y is not None else []) + (
             [_impulse_drive(d, n_samples)[None]] if impulse else [])
-        return _doubling_scan(d.Phi, np.concatenate(parts), copy=False)
-    rows = w.shape[0] + (y is not None) + bool(impulse)
-    v = np.zeros((rows, n_samples))
-    gains = np.zeros((rows, 2, n))
+        drive = np.concatenate(parts)
+        if start is not None:
+            drive[:n_w, :, 0] = start
+        return _doubling_scan(d.Phi, drive, copy=False)
+    rows = n_w + (y is not None) + bool(impulse)
+    v = np.zeros((rows, _FILTER_PAD + n_samples))
+    gains = np.zeros((rows, 3, n))
     lags = np.zeros((rows, 3), dtype=np.int64)
-    v[:w.shape[0]] = w
-    gains[:w.shape[0]] = (d.zoh0, d.zoh1)
-    lags[:w.shape[0]] = _ZOH_LAGS
-    row = w.shape[0]
+    v[:n_w, _FILTER_PAD:] = w
+    gains[:n_w, 0], gains[:n_w, 1] = d.zoh0, d.zoh1
+    if start is not None:
+        gains[:n_w, 2] = start
+    lags[:n_w] = _ZOH_LAGS + (n if keep is None else keep,)
+    row = n_w
     if y is not None:
-        v[row], gains[row], lags[row] = y, (d.foh0, d.foh1), _FOH_LAGS
+        v[row, _FILTER_PAD:], gains[row, 0], gains[row, 1], lags[row] = y, d.foh0, d.foh1, _FOH_LAGS + (n,)
         row += 1
     if impulse:
-        v[row, 0], gains[row, 0], lags[row] = 1.0, d.g, _IMPULSE_LAGS
+        gains[row, 2], lags[row] = d.g, _IMPULSE_LAGS + (n,)
     P = np.ascontiguousarray(d.Phi, dtype=float)
     s = np.empty((rows, n, n_samples))
     funcs[1](rows, n, n_samples, P.ctypes.data, gains.ctypes.data, lags.ctypes.data, v.ctypes.data, s.ctypes.data)
@@ -584,11 +589,29 @@ def _stable(poly: np.ndarray, length: float) -> bool:
 
 def _solve(Z: np.ndarray, Phi: np.ndarray, y: np.ndarray) -> np.ndarray:
     """``(Z^T Phi) v = Z^T y`` by least squares, columns scaled to unit maximum; ``Z`` and ``Phi``
-    are stored transposed, one regressor per row (contiguous, which makes the products cheap)."""
-    scale = np.abs(Phi).max(axis=1)
+    are stored transposed, one regressor per row (contiguous, which makes the products cheap).
+    ``Phi`` is scaled in place unless it is ``Z`` (the caller's array, built for this solve)."""
+    scale = np.maximum(Phi.max(axis=1), -Phi.min(axis=1))          # max |Phi| per row, without |Phi|
     scale = np.where(scale > _COLUMN_FLOOR, scale, 1.0)
-    v = np.linalg.lstsq(Z @ (Phi / scale[:, None]).T, Z @ y, rcond=None)[0]
+    if Phi is Z:
+        scaled = Phi / scale[:, None]
+    else:
+        scaled = Phi
+        scaled /= scale[:, None]
+    v = np.linalg.lstsq(Z @ scaled.T, Z @ y, rcond=None)[0]
     return v / scale
+
+
+def _regressors(filtered: np.ndarray, order: int, tail) -> np.ndarray:
+    """The rows ``-filtered[order-1], .., -filtered[0]``, then the rows of each array of ``tail``, as
+    one new array (the regression's regressors or instruments, one per row)."""
+    out = np.empty((order + sum(t.shape[0] for t in tail), filtered.shape[-1]))
+    np.negative(filtered[order - 1::-1], out=out[:order])
+    row = order
+    for t in tail:
+        out[row:row + t.shape[0]] = t
+        row += t.shape[0]
+    return out
 
 
 def _load_inputs(n: int, starts) -> np.ndarray:
@@ -726,14 +749,18 @@ def _instrument(weights, w, ic, dd: _Discrete, order) -> np.ndarray:
     """The prefiltered noise-free model output's derivatives 0 .. order-1 (rows): ``p^i / A^2`` of the
     model's input (exact ZOH; ``w`` the inputs shifted by whole samples, ``dd`` the filters of ``A^2``)
     plus, with a free initial state, ``sum_q c_q p^(i+q) / A^2`` impulses."""
-    free = ic is not None and ic.size
-    states = _filter(dd, (weights @ w)[None, :], impulse=bool(free))
-    xf = states[0, :order]
-    if free:
-        imp = states[1]
-        for i in range(order):
-            xf[i] = xf[i] + sum(c * imp[i + q] for q, c in enumerate(ic))
-    return xf
+    start = None
+    if ic is not None and ic.size:
+        # the free part sum_q c_q x_k[i + q], x_k = Phi^k g the impulse states of 1/A^2, is state i of
+        # Phi^k z with z = sum_q c_q F^q g: F (the companion matrix, Phi = e^(F h)) commutes with Phi
+        # and shifts the states, (F x)[i] = x[i + 1] below the last (i + q <= 2 order - 2 here), so
+        # the ZOH row started from x_0 = z (its drive is 0 at k = 0) carries it, with no extra row
+        start = np.zeros(dd.g.size)
+        power = dd.g
+        for c in ic:
+            start = start + c * power
+            power = dd.F @ power
+    return _filter(dd, (weights @ w)[None, :], start=start, keep=order)[0, :order]
 
 
 def _iterate(ws: _Workspace, order, dead_time, poly0, max_iter, warm=(), tolerance: float = TOLERANCE) -> _Run:
@@ -765,9 +792,9 @@ def _iterate(ws: _Workspace, order, dead_time, poly0, max_iter, warm=(), toleran
             xf = _instrument(weights, w, ic, dd, order)
         tail = [uf, ws.step[None, :]] + ([free] if ws.free else [])
         # the regressors, one per row: -y_f^(n-1) .. -y_f, the inputs' u_f, the level's step, the free response
-        Phi = np.concatenate([-yf[order - 1::-1]] + tail)
+        Phi = _regressors(yf, order, tail)
         # first pass: least squares (the PV as its own instrument)
-        Z = Phi if weights is None else np.concatenate([-xf[order - 1::-1]] + tail)
+        Z = Phi if weights is None else _regressors(xf, order, tail)
         theta = _solve(Z, Phi, yf[order])
         if not np.all(np.isfinite(theta)):
             break
