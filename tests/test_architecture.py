@@ -32,7 +32,9 @@ LAYERS = ("errors", "compiled", "io", "ident", "diagnosis", "tuning", "experimen
 #: scipy.signal is no longer on the list: it cost 1.1 s of the 1.35 s of imports of ``hotrod fit`` (issue 13,
 #: importtime), and the fit's filters are numpy now (srivc afebb79, the fit's starts c6d0446); a function that
 #: imports it again fails here rather than slowing every fit down.
-LAZY_ALLOWED = ("matplotlib", "dask", "cvxpy", "openpyxl", "importlib.metadata")
+#: - scipy.optimize: 0.6 s, a third of a Hot Rod diagnosis; only the diagnosis' bounded 1-D searches
+#:   (diagnosis/bounded.py: a CV transform's width, stiction's jump ratio) need it (issue 13, profiled).
+LAZY_ALLOWED = ("matplotlib", "dask", "cvxpy", "openpyxl", "importlib.metadata", "scipy.optimize")
 #: What ``hotrod fit`` may import before it runs (its parser built): the io and ident layers, the data checks
 #: and their noise estimator, the record-filling rule of the workflows, and no other verb's module.  The
 #: report, tuning, experiment and diagnosis layers and the heavy third-party packages must stay out: each
@@ -144,3 +146,24 @@ def test_hotrod_fit_imports_only_its_own_path():
     assert stray == [], f"hotrod fit imports {stray} at start-up"
     heavy = [m for m in modules if m.split(".")[0] in FIT_PATH_FORBIDDEN]
     assert heavy == [], f"hotrod fit imports {sorted({m.split('.')[0] for m in heavy})} at start-up"
+
+
+#: Third-party packages ``hotrod diagnose`` never imports at start-up: scipy.optimize alone was 0.6 s of a
+#: 2.8 s Hot Rod diagnosis (issue 13, profiled); the diagnosis' bounded searches import it when they run.
+DIAGNOSE_PATH_FORBIDDEN = ("scipy", "matplotlib", "cvxpy", "dask", "openpyxl", "pandas")
+
+
+def test_hotrod_diagnose_starts_without_the_heavy_packages():
+    # Truth: the import rule of docs/architecture.md ("Import rules": scipy.optimize is lazy, for the
+    # diagnosis' bounded searches only), checked on a fresh interpreter once the ``diagnose`` parser is built.
+    probe = ("import json, sys\n"
+             "from hotrod_nlp.cli import build_parser\n"
+             "build_parser(only='diagnose')\n"
+             "print(json.dumps(sorted(sys.modules)))\n")
+    env = dict(os.environ, PYTHONPATH=str(PACKAGE.parent))
+    done = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, env=env, timeout=120)
+    assert done.returncode == 0, done.stderr
+    modules = json.loads(done.stdout)
+    heavy = sorted({m.split(".")[0] for m in modules if m.split(".")[0] in DIAGNOSE_PATH_FORBIDDEN})
+    assert heavy == [], f"hotrod diagnose imports {heavy} at start-up"
+    assert "hotrod_nlp.tuning.tune" not in modules, "hotrod diagnose imports the tuning at start-up"

@@ -10,7 +10,7 @@ from hotrod_nlp.diagnosis.diagnose import MAX_FITS, diagnose
 from hotrod_nlp.errors import OptionError
 from hotrod_nlp.ident import shooting
 from hotrod_nlp.ident.models import SOPDT
-from hotrod_nlp.workflows.pipeline import DEFAULT_IC, accepts
+from hotrod_nlp.workflows.defaults import DEFAULT_IC, accepts
 
 __all__ = ["add_arguments", "run", "add_ic_argument", "IC_HELP"]
 

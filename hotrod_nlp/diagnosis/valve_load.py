@@ -31,8 +31,8 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from scipy.optimize import minimize_scalar
 
+from hotrod_nlp.diagnosis.bounded import bounded_minimum
 from hotrod_nlp.diagnosis.causes.base import CV_TRANSFORM_MAX_FRACTION, CV_TRANSFORM_XATOL, with_cv
 from hotrod_nlp.ident.integrate import simulate_output, substeps_for
 from hotrod_nlp.ident.load import LOAD_KAPPA, noise_sd, penalty_weight
@@ -194,9 +194,8 @@ class _LinearResponse:
 
 def _search(cost, span: float) -> float:
     """The effect in [0, CV_TRANSFORM_MAX_FRACTION span] that minimises ``cost`` (0 included)."""
-    res = minimize_scalar(cost, bounds=(0.0, CV_TRANSFORM_MAX_FRACTION * span), method="bounded",
-                          options={"xatol": CV_TRANSFORM_XATOL * span})
-    return float(res.x) if cost(float(res.x)) < cost(0.0) else 0.0
+    best = bounded_minimum(cost, 0.0, CV_TRANSFORM_MAX_FRACTION * span, CV_TRANSFORM_XATOL * span)
+    return best if cost(best) < cost(0.0) else 0.0
 
 
 def valve_with_load(cause, log, baseline, segment_s: float, options, progress=None):
@@ -224,8 +223,7 @@ def valve_with_load(cause, log, baseline, segment_s: float, options, progress=No
         progress(f"fitting {cause.id}: profile of {cause.effect_name} with the load (linearised)")
     effect = _search(at, span)
     if extras and effect > 0:
-        ratio = float(minimize_scalar(lambda r: at(effect, r), bounds=(0.0, 1.0), method="bounded",
-                                      options={"xatol": RATIO_XATOL}).x)
+        ratio = bounded_minimum(lambda r: at(effect, r), 0.0, 1.0, RATIO_XATOL)
         effect = _search(at, span)
     values = {cause.effect_name: effect}
     if extras:

@@ -30,7 +30,6 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
-from scipy.optimize import least_squares
 
 from hotrod_nlp.diagnosis.causes import cause_ids, get
 from hotrod_nlp.diagnosis.mirror import gain_sign, mirror_log, mirror_params
@@ -166,6 +165,9 @@ def _hypothesis(work_log, cause, params: dict) -> dict:
         lags = [p[k] for k in model.lag_names]
         return simulate_output(model, p, cv, h, substeps_for(lags, h)) - np.asarray(work_log.pv, float)
 
+    # lazy: scipy.optimize costs 0.6 s of start-up, and `hotrod diagnose` imports this module (through the
+    # pipeline) without designing an experiment (docs/architecture.md, "Import rules")
+    from scipy.optimize import least_squares
     sol = least_squares(residual, x0, x_scale=scale, bounds=(lower, upper), max_nfev=HYPOTHESIS_MAX_NFEV,
                         diff_step=1e-6)
     return {**params, **dict(zip(free, map(float, sol.x))), cause.effect_name: effect}

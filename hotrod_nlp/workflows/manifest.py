@@ -20,6 +20,7 @@ from pathlib import Path
 from hotrod_nlp.errors import LogError
 from hotrod_nlp.ident.models import MODELS
 from hotrod_nlp.ident.shooting import IC_CHOICES
+from hotrod_nlp.workflows.defaults import DEFAULT_IC
 
 __all__ = ["ManifestError", "LoopSpec", "read_manifest", "MANIFEST_KEYS"]
 
@@ -35,8 +36,6 @@ MANIFEST_KEYS = {
 }
 _READ_KEYS = ("time", "cv", "pv", "sp", "cv_tag", "pv_tag", "sp_tag", "sheet", "resample", "time_unit", "decimal",
               "delimiter", "encoding", "mask_bad_cells", "mask_sentinels", "keep_dropouts", "max_gap", "split_gaps")
-#: The initial state of a loop's fits unless its entry gives ``ic`` (the fit's default; ``hotrod ... --ic``).
-DEFAULT_IC = "steady"
 _ID = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._-]{0,99}$")
 #: What a manifest may write for true and for false (case-insensitive).
 TRUE_WORDS = ("1", "true", "yes", "y", "on")

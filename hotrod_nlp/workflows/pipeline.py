@@ -39,7 +39,6 @@ figures are sized by the record, never by a fitted value.
 
 from __future__ import annotations
 
-import inspect
 import time as _time
 from dataclasses import dataclass, field
 
@@ -54,6 +53,7 @@ from hotrod_nlp.io.units import SECONDS_PER_UNIT
 from hotrod_nlp.tuning.closed_loop import PID, compile_plant, setpoint_step
 from hotrod_nlp.tuning.plc import plc_settings, pv_span_from_data
 from hotrod_nlp.workflows import worksheet
+from hotrod_nlp.workflows.defaults import DEFAULT_IC, accepts
 from hotrod_nlp.workflows.failsoft import failure_reason
 from hotrod_nlp.workflows.tuning import TuningRequest, tune_loop, tuning_targets
 
@@ -71,9 +71,6 @@ _SECONDS_PER_MINUTE = SECONDS_PER_UNIT["min"]  # the PID times are in minutes, t
 #: (:mod:`hotrod_nlp.ident.load`), as ``hotrod diagnose`` does; an open-loop record gets none.
 CLOSED_LOOP_LOAD = "auto"
 
-#: The initial state of every fit unless the caller chooses another (``--ic``): the record starts
-#: at steady state at its first CV (the Hot Rod's outputs are those of this default).
-DEFAULT_IC = "steady"
 
 
 def _to_dict_or_none(result):
@@ -201,14 +198,6 @@ def load_request(found_checks, load):
             raise OptionError(f"load must be 'auto', a segment length in seconds or None, not {load!r}")
         return CLOSED_LOOP_LOAD if any(c.id == "closed_loop" for c in found_checks) else None
     return float(load)
-
-
-def accepts(func, name) -> bool:
-    """Whether ``func`` takes the keyword ``name`` (a stage of another layer that may not have it yet)."""
-    try:
-        return name in inspect.signature(func).parameters
-    except (TypeError, ValueError):
-        return False
 
 
 def analyse(log, *, model=None, seed=True, diagnose=True, tune=True, setpoint=None, start_pv=None,

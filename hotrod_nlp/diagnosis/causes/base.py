@@ -30,8 +30,7 @@ from dataclasses import dataclass
 from typing import Callable, Iterator
 
 import numpy as np
-from scipy.optimize import minimize_scalar
-
+from hotrod_nlp.diagnosis.bounded import bounded_minimum
 from hotrod_nlp.diagnosis.reuse import FitMemo, memo_fit
 from hotrod_nlp.errors import OptionError
 from hotrod_nlp.ident.integrate import simulate_output, substeps_for
@@ -260,8 +259,8 @@ def fit_cv_transform(cause: Cause, log, start: dict, weights, progress, bounds=N
                 warm["params"], warm["fit"] = dict(r.params), r
         return cache[b].mse if cache[b].success else float("inf")
 
-    res = minimize_scalar(evaluate, bounds=(lo, hi), method="bounded", options={"xatol": CV_TRANSFORM_XATOL * span})
-    evaluate(float(round(res.x, 6)))
+    best_x = bounded_minimum(evaluate, lo, hi, CV_TRANSFORM_XATOL * span)
+    evaluate(float(round(best_x, 6)))
     evaluate(lo)
     best_b = min(cache, key=lambda b: (not cache[b].success, cache[b].mse))
     r = cache[best_b]

@@ -36,8 +36,8 @@ import math
 from dataclasses import replace
 
 import numpy as np
-from scipy.optimize import minimize_scalar
 
+from hotrod_nlp.diagnosis.bounded import bounded_minimum
 from hotrod_nlp.diagnosis.causes.base import (CV_TRANSFORM_MAX_FRACTION, NO_OPTIONS, Cause, fit_cv_transform,
                                               register)
 from hotrod_nlp.ident.models import SOPDT, Parameter
@@ -144,9 +144,9 @@ def _fit(cause, log, start, weights, progress, stderr=True, options=None):
                               weights=weights, warm=r, search_delay=False, **options.kwargs())
             return fits[x].mse if fits[x].success else float("inf")
 
-        best = minimize_scalar(cost, bounds=(0.0, 1.0), method="bounded", options={"xatol": RATIO_XATOL})
-        if cost(best.x) < r.mse:
-            ratio = float(round(best.x, 4))
+        best_x = bounded_minimum(cost, 0.0, 1.0, RATIO_XATOL)
+        if cost(best_x) < r.mse:
+            ratio = float(round(best_x, 4))
             r, params, errors = fit_cv_transform(at_ratio(ratio), log, dict(fits[ratio].params), weights, progress,
                                                  bounds=(0.0, CV_TRANSFORM_MAX_FRACTION * span), stderr=stderr,
                                                  options=options)
