@@ -27,6 +27,7 @@ simulating its own model at the full sample rate.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import datetime as _dt
 import importlib
 import json
@@ -51,7 +52,7 @@ import numpy as np
 
 from benchmarks import baselines
 from benchmarks.machine import cpu_model
-from hotrod_nlp.ident import shooting
+from hotrod_nlp.ident import shooting, transcription
 from hotrod_nlp.ident.arx import fit_arx
 from hotrod_nlp.ident.arx_search import search_arx
 from hotrod_nlp.io import log_from_arrays, read_log
@@ -158,11 +159,36 @@ def _warm_up():
 
 #: The CasADi fits compared, side by side: the default (the first), the issue-3 transcription (a node at
 #: every sample, one solve per integer delay) and the Gauss-Newton Hessian (docs/fit.md).
+#: (label, fit options, kernel mode, start from the baselines' start): the default first (its row is the
+#: CasADi reference of the ratios), the element kernels compiled to C (``HOTROD_FIT_KERNELS=now``: the first
+#: call compiles them unless the cache has them) or in CasADi's virtual machine (``off``); "same start"
+#: rows time ``fit(log, start=...)`` from the very start the scipy baselines get (their time excludes it).
 CASADI_VARIANTS = (
-    ("CasADi multiple shooting", {}),
-    ("CasADi, node every sample, integer-delay search (issue 3)", {"node_spacing": 1, "delay_window": 1}),
-    ("CasADi, Gauss-Newton Hessian", {"hessian": "gauss-newton"}),
+    ("CasADi multiple shooting (compiled kernels)", {}, "now", False),
+    ("CasADi, compiled kernels, the baselines' start", {}, "now", True),
+    ("CasADi, virtual machine (no compiled kernels)", {}, "off", False),
+    ("CasADi, virtual machine, the baselines' start", {}, "off", True),
+    ("CasADi, node every sample, integer-delay search (issue 3; virtual machine)",
+     {"node_spacing": 1, "delay_window": 1}, "off", False),
+    ("CasADi, Gauss-Newton Hessian (virtual machine)", {"hessian": "gauss-newton"}, "off", False),
 )
+
+
+@contextlib.contextmanager
+def kernel_mode(mode):
+    """``HOTROD_FIT_KERNELS=mode`` for the NLPs built inside (the problem cache is emptied on entry and
+    exit: it does not key on the mode)."""
+    saved = os.environ.get("HOTROD_FIT_KERNELS")
+    os.environ["HOTROD_FIT_KERNELS"] = mode
+    transcription.problem_cache.clear()
+    try:
+        yield
+    finally:
+        transcription.problem_cache.clear()
+        if saved is None:
+            os.environ.pop("HOTROD_FIT_KERNELS", None)
+        else:
+            os.environ["HOTROD_FIT_KERNELS"] = saved
 
 
 def run_methods(log, truth, *, repeats, nm_repeats):
@@ -184,11 +210,13 @@ def run_methods(log, truth, *, repeats, nm_repeats):
     ls, t_ls, _ = _timed(lambda: baselines.fit_least_squares_exact(time_, cv, pv, start), repeats)
     rows.append(dict(method="least_squares + exact ZOH", params=ls.params, mse=ls.mse, seconds=t_ls,
                      ok=ls.success, note=f"{ls.nfev} evaluations, status {ls.status}"))
-    for label, options in CASADI_VARIANTS:
-        cold_began = _clock.perf_counter()
-        shooting.fit(log, **options)                    # first call builds the NLP for this length
-        cold = _clock.perf_counter() - cold_began
-        fit, t_fit, _ = _timed(lambda: shooting.fit(log, **options), repeats)
+    for label, options, mode, same_start in CASADI_VARIANTS:
+        options = dict(options, start=start) if same_start else options
+        with kernel_mode(mode):
+            cold_began = _clock.perf_counter()
+            shooting.fit(log, **options)                    # first call builds the NLP for this length
+            cold = _clock.perf_counter() - cold_began
+            fit, t_fit, _ = _timed(lambda: shooting.fit(log, **options), repeats)
         key = fit.problem_key
         rows.append(dict(method=label, params=_ordered(fit.params), mse=fit.mse,
                          seconds=t_fit, ok=bool(fit.success),
@@ -196,7 +224,7 @@ def run_methods(log, truth, *, repeats, nm_repeats):
                               f"{key.delay_window}, {fit.solver.attempts} IPOPT solves (ending at integer delays "
                               f"{', '.join(str(m) for m, *_ in fit.delay_search)}), "
                               f"{fit.solver.iterations} it., IPOPT {fit.solver.seconds:.3f} s, "
-                              f"first call (NLP build) {cold:.3f} s"))
+                              f"{fit.compiled_kernels} compiled kernels, first call (NLP build) {cold:.3f} s"))
     for row in rows:
         row["errors"] = _errors(row["params"], truth, log.sample_period) if truth else None
     return rows, start, start_note
@@ -389,7 +417,9 @@ def main(argv=None) -> int:
         if casadi:
             nm = next(r for r in rows if r["method"].startswith("Nelder"))
             ls = next(r for r in rows if r["method"].startswith("least_squares"))
-            old = next(r for r in rows if "(issue 3)" in r["method"])
+            old = next(r for r in rows if "(issue 3" in r["method"])
+            same = next(r for r in rows if r["method"] == "CasADi, compiled kernels, the baselines' start")
+            vm = next(r for r in rows if r["method"] == "CasADi, virtual machine (no compiled kernels)")
             p = casadi["params"]
             hotrod_summary = dict(mse=casadi["mse"], dead_time=p["dead_time"], seconds=casadi["seconds"],
                                   nm_ratio=nm["seconds"] / casadi["seconds"], ls_ratio=ls["seconds"] / casadi["seconds"],
@@ -406,9 +436,12 @@ def main(argv=None) -> int:
                 f"- least_squares + exact ZOH takes {hotrod_summary['ls_ratio']:.2f}x the CasADi time "
                 f"(target: CasADi no slower, ratio >= 1): {'met' if hotrod_summary['ls_ratio'] >= 1 else 'NOT met'}.",
                 f"- issue 13: the CasADi fit takes {1 / hotrod_summary['ls_ratio']:.1f}x the least_squares + exact ZOH "
-                f"time (target <= 3x): {'met' if hotrod_summary['ls_ratio'] >= 1 / 3 else 'NOT met'}; the issue-3 "
-                f"transcription (a node every sample, one solve per integer delay) takes "
-                f"{old['seconds'] / casadi['seconds']:.2f}x the default's time.",
+                f"time (target <= 3x): {'met' if hotrod_summary['ls_ratio'] >= 1 / 3 else 'NOT met'}, its own start "
+                f"included; from the baselines' start (the least_squares time excludes it) "
+                f"{same['seconds'] / ls['seconds']:.1f}x: {'met' if same['seconds'] <= 3 * ls['seconds'] else 'NOT met'}. "
+                f"In the virtual machine (no compiled kernels) the fit takes {vm['seconds'] / casadi['seconds']:.2f}x the "
+                f"compiled one's time; the issue-3 transcription (a node every sample, one solve per integer delay, "
+                f"virtual machine) {old['seconds'] / casadi['seconds']:.2f}x.",
                 "",
             ]
     else:
