@@ -377,3 +377,38 @@ def test_instrument_with_a_free_initial_state():
     truth = np.array([loop[0, i] + sum(c * loop[2, i + q] for q, c in enumerate(ic)) for i in range(2)])
     got = srivc._instrument(weights, w, ic, dd, 2)
     assert got == pytest.approx(truth, rel=1e-12, abs=1e-12 * np.max(np.abs(truth)))
+
+
+@pytest.mark.parametrize("order", [1, 2])
+def test_one_pass_normal_equations_are_the_regression(order):
+    # srivc._normal_equations (one compiled pass over the samples) against the regression written out
+    # from the recursions run sample by sample (_loop_filter): regressors -y_f^(n-1) .. -y_f, u_f, 1
+    # and (ic="free") the free response; instruments the same with the instrument's derivatives (the
+    # model output through 1/A^2 plus sum_q c_q p^(i+q)/A^2 of the impulse) or the regressors
+    # themselves; target y_f^(n) = y - a . y_f (the module docstring's steps 1-3).  Least squares and
+    # instrument, steady and free; tolerance 1e-12 relative to the largest entry (sums of 300 samples)
+    if not srivc.native_scan_available():
+        pytest.skip("no C compiler here: the regression is built in numpy (tested through SRIVC's results)")
+    rng = np.random.default_rng(order)
+    n_samples, level, b0 = 300, 0.4, 1.7
+    u = np.concatenate([np.zeros(7), rng.normal(size=n_samples - 7)])
+    pv = rng.normal(size=n_samples) + 3.0
+    poly = np.poly([-1 / 30]) if order == 1 else np.poly([-1 / 40, -1 / 9])
+    for free in (False, True):
+        ws = srivc._Workspace(u, pv, 1.0, [], free)
+        d, dd = ws.discrete([poly, np.convolve(poly, poly)], 0.3)
+        y = pv - level
+        rows = _loop_filter(d, u[None], y, n_samples, np.zeros(order))
+        yf, uf, imp = rows[1], rows[0, 0], rows[2]
+        phi = np.vstack([-yf[::-1], uf, np.ones(n_samples)] + ([imp] if free else []))
+        target = y - poly[1:][::-1] @ yf
+        ic = rng.normal(size=order) if free else None
+        model = _loop_filter(dd, b0 * u[None], y, n_samples, np.zeros(2 * order))
+        xs = model[0, :order] + (sum(c * model[2, q:q + order] for q, c in enumerate(ic)) if free else 0.0)
+        zeta = np.vstack([-xs[::-1], phi[order:]])
+        for weights, instruments in ((None, phi), (b0, zeta)):
+            start = srivc._free_start(dd, ic) if weights is not None else None
+            M, r, scale = srivc._normal_equations(ws, d, dd, poly, level, weights, start, 0, order)
+            assert M == pytest.approx(instruments @ phi.T, rel=1e-12, abs=1e-12 * np.max(np.abs(M)))
+            assert r == pytest.approx(instruments @ target, rel=1e-12, abs=1e-12 * np.max(np.abs(r)))
+            assert scale == pytest.approx(np.max(np.abs(phi), axis=1), rel=1e-12)

@@ -276,6 +276,7 @@ def _doubling_scan(P: np.ndarray, drive: np.ndarray, copy: bool = True) -> np.nd
 # states then unroll), and the rows of a batch advanced together, SCAN_GROUP at a time (their recursions
 # are independent, so the processor overlaps them instead of waiting on one chain of additions).
 _SCAN_SOURCE = r"""
+#include <math.h>
 #define SCAN_GROUP 4
 #define SCAN_N(NN) \
 static void scan_##NN(long batch, long N, const double *Phi, const double *c, double *s) { \
@@ -379,26 +380,130 @@ void hotrod_filter(long rows, long n, long n_samples, const double *Phi, const d
     case 4: filter_4(rows, n_samples, Phi, gains, lags, v, s); break;
     }
 }
+
+/* One SRIVC iteration's normal equations without a load (hotrod_nlp.ident.srivc._normal_equations),
+   in one pass over the samples: the prefilter 1/A (ORD states) of the delayed CV w held between
+   samples (xz) and of y = PV - level linear between samples (xf), its free response (xi, with FREE),
+   the instrument 1/A^2 (2 ORD states) of b0 w from the start z (xs, with IV); then the regressors
+   phi = (-xf[ORD-1] .. -xf[0], xz[0], 1, xi[0] .. xi[ORD-1]), the instruments zeta (the same with xs
+   for xf, with IV; phi itself without), the target t = y - a . xf, and the sums M = sum zeta phi^T,
+   r = sum zeta t and scale_j = max |phi_j|, summed in blocks of NE_BLOCK samples.
+   par: P1 (ORD x ORD), zoh0, zoh1, foh0, foh1, a (ORD each), g (ORD), P2 (2 ORD x 2 ORD), zoh0, zoh1,
+   z (2 ORD each), b0.  out: M (np x np), r (np), scale (np), np = ORD + 2 (+ ORD with FREE). */
+#define NE_BLOCK 256
+#define NORMAL_N(ORD, FREE, IV) \
+static void normal_##ORD##_##FREE##_##IV(long N, const double *par, const double *w, const double *y, \
+                                         double *out) { \
+    enum { NP = ORD + 2 + (FREE ? ORD : 0), N2 = 2 * ORD }; \
+    const double *P1 = par, *zoh0 = P1 + ORD * ORD, *zoh1 = zoh0 + ORD, *foh0 = zoh1 + ORD; \
+    const double *foh1 = foh0 + ORD, *ac = foh1 + ORD, *g = ac + ORD, *P2 = g + ORD; \
+    const double *zoh0b = P2 + N2 * N2, *zoh1b = zoh0b + N2, *z2 = zoh1b + N2; \
+    double b0 = z2[N2]; \
+    double xz[ORD], xf[ORD], xi[ORD], xs[N2], M[NP][NP], r[NP], sc[NP]; \
+    for (int i = 0; i < ORD; i++) { xz[i] = 0.0; xf[i] = 0.0; xi[i] = 0.0; } \
+    for (int i = 0; i < N2; i++) xs[i] = 0.0; \
+    for (int i = 0; i < NP; i++) { r[i] = 0.0; sc[i] = 0.0; for (int j = 0; j < NP; j++) M[i][j] = 0.0; } \
+    for (long k0 = 0; k0 < N; k0 += NE_BLOCK) { \
+        long k1 = k0 + NE_BLOCK < N ? k0 + NE_BLOCK : N; \
+        double Mb[NP][NP], rb[NP]; \
+        for (int i = 0; i < NP; i++) { rb[i] = 0.0; for (int j = 0; j < NP; j++) Mb[i][j] = 0.0; } \
+        for (long k = k0; k < k1; k++) { \
+            double w1 = k >= 1 ? w[k - 1] : 0.0, w2 = k >= 2 ? w[k - 2] : 0.0; \
+            double nz[ORD], nf[ORD], ni[ORD], ns[N2], phi[NP], zeta[NP]; \
+            for (int i = 0; i < ORD; i++) { \
+                double tz = P1[i * ORD] * xz[0], tf = P1[i * ORD] * xf[0], ti = P1[i * ORD] * xi[0]; \
+                for (int j = 1; j < ORD; j++) { \
+                    tz = tz + P1[i * ORD + j] * xz[j]; \
+                    tf = tf + P1[i * ORD + j] * xf[j]; \
+                    ti = ti + P1[i * ORD + j] * xi[j]; \
+                } \
+                nz[i] = tz + (zoh0[i] * w1 + zoh1[i] * w2); \
+                nf[i] = k >= 1 ? tf + (foh0[i] * y[k - 1] + foh1[i] * y[k]) : tf + 0.0; \
+                ni[i] = k == 0 ? ti + g[i] : ti + 0.0; \
+            } \
+            if (IV) { \
+                double v1 = b0 * w1, v2 = b0 * w2; \
+                for (int i = 0; i < N2; i++) { \
+                    double t = P2[i * N2] * xs[0]; \
+                    for (int j = 1; j < N2; j++) t = t + P2[i * N2 + j] * xs[j]; \
+                    ns[i] = k == 0 ? t + z2[i] : t + (zoh0b[i] * v1 + zoh1b[i] * v2); \
+                } \
+                for (int i = 0; i < N2; i++) xs[i] = ns[i]; \
+            } \
+            for (int i = 0; i < ORD; i++) { xz[i] = nz[i]; xf[i] = nf[i]; xi[i] = ni[i]; } \
+            double t = ac[0] * xf[0]; \
+            for (int i = 1; i < ORD; i++) t = t + ac[i] * xf[i]; \
+            t = y[k] - t; \
+            for (int i = 0; i < ORD; i++) { \
+                phi[i] = -xf[ORD - 1 - i]; \
+                zeta[i] = IV ? -xs[ORD - 1 - i] : phi[i]; \
+            } \
+            phi[ORD] = zeta[ORD] = xz[0]; \
+            phi[ORD + 1] = zeta[ORD + 1] = 1.0; \
+            if (FREE) for (int i = 0; i < ORD; i++) phi[ORD + 2 + i] = zeta[ORD + 2 + i] = xi[i]; \
+            for (int i = 0; i < NP; i++) { \
+                for (int j = 0; j < NP; j++) Mb[i][j] = Mb[i][j] + zeta[i] * phi[j]; \
+                rb[i] = rb[i] + zeta[i] * t; \
+                double mag = fabs(phi[i]); \
+                if (mag > sc[i]) sc[i] = mag; \
+            } \
+        } \
+        for (int i = 0; i < NP; i++) { \
+            r[i] = r[i] + rb[i]; \
+            for (int j = 0; j < NP; j++) M[i][j] = M[i][j] + Mb[i][j]; \
+        } \
+    } \
+    for (int i = 0; i < NP; i++) { \
+        for (int j = 0; j < NP; j++) out[i * NP + j] = M[i][j]; \
+        out[NP * NP + i] = r[i]; \
+        out[NP * NP + NP + i] = sc[i]; \
+    } \
+}
+NORMAL_N(1, 0, 0)
+NORMAL_N(1, 0, 1)
+NORMAL_N(1, 1, 0)
+NORMAL_N(1, 1, 1)
+NORMAL_N(2, 0, 0)
+NORMAL_N(2, 0, 1)
+NORMAL_N(2, 1, 0)
+NORMAL_N(2, 1, 1)
+
+/* the normal equations of an order 1 or 2 SRIVC iteration (above); free, iv: 0 or 1 */
+void hotrod_srivc_normal(long order, long free, long iv, long n_samples, const double *par, const double *w,
+                         const double *y, double *out) {
+    long key = 4 * order + 2 * free + iv;
+    switch (key) {
+    case 4: normal_1_0_0(n_samples, par, w, y, out); break;
+    case 5: normal_1_0_1(n_samples, par, w, y, out); break;
+    case 6: normal_1_1_0(n_samples, par, w, y, out); break;
+    case 7: normal_1_1_1(n_samples, par, w, y, out); break;
+    case 8: normal_2_0_0(n_samples, par, w, y, out); break;
+    case 9: normal_2_0_1(n_samples, par, w, y, out); break;
+    case 10: normal_2_1_0(n_samples, par, w, y, out); break;
+    case 11: normal_2_1_1(n_samples, par, w, y, out); break;
+    }
+}
 """ % {"states": NATIVE_SCAN_STATES}
 
-_SCAN: list = []   # [(scan, filter) compiled functions, or None] once looked up (the first use in the process)
+_SCAN: list = []   # [(scan, filter, normal equations) compiled functions, or None] once looked up (the first use in the process)
 
 
 def _load_scan():
-    """The compiled ``(hotrod_state_scan, hotrod_filter)``, or None (no compiler, ``HOTROD_NO_NATIVE=1``,
-    a failed compile)."""
+    """The compiled ``(hotrod_state_scan, hotrod_filter, hotrod_srivc_normal)``, or None (no compiler,
+    ``HOTROD_NO_NATIVE=1``, a failed compile)."""
     path = compiled.library("srivc_scan", _SCAN_SOURCE, _C_FLAGS)
     if path is None:
         return None
     try:
         library = ctypes.CDLL(str(path))
-        scan, filt = library.hotrod_state_scan, library.hotrod_filter
+        scan, filt, normal = library.hotrod_state_scan, library.hotrod_filter, library.hotrod_srivc_normal
     except (OSError, AttributeError):
         return None
     scan.argtypes = [ctypes.c_long] * 3 + [ctypes.c_void_p] * 3
     filt.argtypes = [ctypes.c_long] * 3 + [ctypes.c_void_p] * 5
-    scan.restype = filt.restype = None
-    return scan, filt
+    normal.argtypes = [ctypes.c_long] * 4 + [ctypes.c_void_p] * 4
+    scan.restype = filt.restype = normal.restype = None
+    return scan, filt, normal
 
 
 def _native():
@@ -602,6 +707,47 @@ def _solve(Z: np.ndarray, Phi: np.ndarray, y: np.ndarray) -> np.ndarray:
     return v / scale
 
 
+def _normal_equations(ws, d: _Discrete, dd: _Discrete | None, poly, level: float, b0: float | None, start,
+                      m: int, order: int):
+    r"""``(M, r, scale)`` of one SRIVC iteration without a load, from the compiled one-pass kernel, or
+    None where it does not serve (no compiler, a load, an order above 2).
+
+    ``M = Z^T Phi`` and ``r = Z^T y_f^{(n)}`` unscaled, ``scale`` the largest magnitude of each
+    regressor: the products :func:`_solve` forms from the regressors and instruments that
+    :meth:`_Workspace.filtered`, :func:`_instrument` and :func:`_regressors` build, computed in one
+    pass over the samples without the ``(rows, N)`` arrays (the same recursions and regressors; the
+    sums in blocks of 256 samples; ``tests/test_srivc.py`` compares it with them).  ``b0`` None is the
+    first, least-squares, pass (``Z = Phi``); ``start`` the instrument's initial state (:func:`_instrument`).
+    """
+    funcs = _native()
+    if funcs is None or ws.starts or order not in (1, 2):
+        return None
+    n2 = 2 * order
+    iv = b0 is not None
+    par = np.zeros(order * order + 6 * order + n2 * n2 + 3 * n2 + 1)
+    parts = [d.Phi.ravel(), d.zoh0, d.zoh1, d.foh0, d.foh1, poly[1:][::-1], d.g]
+    if iv:
+        parts += [dd.Phi.ravel(), dd.zoh0, dd.zoh1, np.zeros(n2) if start is None else start, [b0]]
+    flat = np.concatenate([np.asarray(q, dtype=float).ravel() for q in parts])
+    par[:flat.size] = flat
+    n_p = order + 2 + (order if ws.free else 0)
+    out = np.empty(n_p * n_p + 2 * n_p)
+    w = np.ascontiguousarray(ws.shifted(m)[0])
+    y = np.ascontiguousarray(ws.pv - level)
+    funcs[2](order, int(ws.free), int(iv), w.size, par.ctypes.data, w.ctypes.data, y.ctypes.data, out.ctypes.data)
+    return out[:n_p * n_p].reshape(n_p, n_p), out[n_p * n_p:n_p * n_p + n_p], out[n_p * n_p + n_p:]
+
+
+def _solve_normal(M: np.ndarray, r: np.ndarray, scale: np.ndarray) -> np.ndarray:
+    """:func:`_solve` from the unscaled products ``M = Z^T Phi``, ``r = Z^T y`` and the regressors'
+    largest magnitudes (:func:`_normal_equations`): the same column scaling, applied to the products."""
+    if not (np.all(np.isfinite(M)) and np.all(np.isfinite(r))):
+        return np.full(r.size, np.nan)
+    scale = np.where(scale > _COLUMN_FLOOR, scale, 1.0)
+    v = np.linalg.lstsq(M / scale[None, :], r, rcond=None)[0]
+    return v / scale
+
+
 def _regressors(filtered: np.ndarray, order: int, tail) -> np.ndarray:
     """The rows ``-filtered[order-1], .., -filtered[0]``, then the rows of each array of ``tail``, as
     one new array (the regression's regressors or instruments, one per row)."""
@@ -745,22 +891,51 @@ def _output_error_linear(ws: _Workspace, poly, dead_time) -> tuple:
     return float(coef[0]), coef[1:k].copy(), float(coef[k]), coef[k + 1:].copy(), float(np.mean(err * err))
 
 
-def _instrument(weights, w, ic, dd: _Discrete, order) -> np.ndarray:
+def _free_start(dd: _Discrete, ic) -> np.ndarray | None:
+    r"""The instrument's initial state for the free response's coefficients ``ic`` (None without them).
+
+    The free part :math:`\sum_q c_q x_k[i + q]`, :math:`x_k = \Phi^k g` the impulse states of
+    :math:`1/A^2`, is state ``i`` of :math:`\Phi^k z` with :math:`z = \sum_q c_q F^q g`: ``F`` (the
+    companion matrix, :math:`\Phi = e^{F h}`) commutes with :math:`\Phi` and shifts the states,
+    :math:`(F x)[i] = x[i + 1]` below the last (``i + q <= 2 order - 2`` here), so the ZOH row
+    started from :math:`x_0 = z` (its drive is 0 at ``k = 0``) carries it, with no extra row.
+    """
+    if ic is None or not ic.size:
+        return None
+    start = np.zeros(dd.g.size)
+    power = dd.g
+    for c in ic:
+        start = start + c * power
+        power = dd.F @ power
+    return start
+
+
+def _instrument(weights, w, ic, dd: _Discrete, order, start=None) -> np.ndarray:
     """The prefiltered noise-free model output's derivatives 0 .. order-1 (rows): ``p^i / A^2`` of the
     model's input (exact ZOH; ``w`` the inputs shifted by whole samples, ``dd`` the filters of ``A^2``)
-    plus, with a free initial state, ``sum_q c_q p^(i+q) / A^2`` impulses."""
-    start = None
-    if ic is not None and ic.size:
-        # the free part sum_q c_q x_k[i + q], x_k = Phi^k g the impulse states of 1/A^2, is state i of
-        # Phi^k z with z = sum_q c_q F^q g: F (the companion matrix, Phi = e^(F h)) commutes with Phi
-        # and shifts the states, (F x)[i] = x[i + 1] below the last (i + q <= 2 order - 2 here), so
-        # the ZOH row started from x_0 = z (its drive is 0 at k = 0) carries it, with no extra row
-        start = np.zeros(dd.g.size)
-        power = dd.g
-        for c in ic:
-            start = start + c * power
-            power = dd.F @ power
+    plus, with a free initial state, ``sum_q c_q p^(i+q) / A^2`` impulses (:func:`_free_start`;
+    ``start`` its result when the caller has it)."""
+    if start is None:
+        start = _free_start(dd, ic)
     return _filter(dd, (weights @ w)[None, :], start=start, keep=order)[0, :order]
+
+
+def _iteration_solve(ws: _Workspace, order, poly, level, weights, ic, d: _Discrete, dd, m: int, w) -> np.ndarray:
+    """One SRIVC iteration's parameter vector (module docstring, steps 1-3): from the compiled one-pass
+    normal equations where they serve (:func:`_normal_equations`), else from the filtered signals."""
+    start = _free_start(dd, ic) if weights is not None else None
+    normal = _normal_equations(ws, d, dd, poly, level, None if weights is None else float(weights[0]), start,
+                               m, order)
+    if normal is not None:
+        return _solve_normal(*normal)
+    yf, uf, free = ws.filtered(poly, level, d, m)
+    tail = [uf, ws.step[None, :]] + ([free] if ws.free else [])
+    # the regressors, one per row: -y_f^(n-1) .. -y_f, the inputs' u_f, the level's step, the free response
+    Phi = _regressors(yf, order, tail)
+    # first pass: least squares (the PV as its own instrument); then the instrument, the model's own
+    # output prefiltered by 1/A (module docstring)
+    Z = Phi if weights is None else _regressors(_instrument(weights, w, ic, dd, order, start), order, tail)
+    return _solve(Z, Phi, yf[order])
 
 
 def _iterate(ws: _Workspace, order, dead_time, poly0, max_iter, warm=(), tolerance: float = TOLERANCE) -> _Run:
@@ -783,19 +958,10 @@ def _iterate(ws: _Workspace, order, dead_time, poly0, max_iter, warm=(), toleran
     n_in = w.shape[0]
     for it in range(1, max_iter + 1):
         if weights is None:
-            d, = ws.discrete([poly], phi)
+            d, dd = ws.discrete([poly], phi)[0], None
         else:
             d, dd = ws.discrete([poly, np.convolve(poly, poly)], phi)
-        yf, uf, free = ws.filtered(poly, level, d, m)
-        if weights is not None:
-            # the instrument: the model's own output prefiltered by 1/A (module docstring)
-            xf = _instrument(weights, w, ic, dd, order)
-        tail = [uf, ws.step[None, :]] + ([free] if ws.free else [])
-        # the regressors, one per row: -y_f^(n-1) .. -y_f, the inputs' u_f, the level's step, the free response
-        Phi = _regressors(yf, order, tail)
-        # first pass: least squares (the PV as its own instrument)
-        Z = Phi if weights is None else _regressors(xf, order, tail)
-        theta = _solve(Z, Phi, yf[order])
+        theta = _iteration_solve(ws, order, poly, level, weights, ic, d, dd, m, w)
         if not np.all(np.isfinite(theta)):
             break
         new_poly = np.concatenate([[1.0], theta[:order]])
