@@ -89,8 +89,8 @@ def _fingerprint(kernels) -> str:
     """The cache key of ``kernels`` (module docstring): what determines their generated C."""
     digest = hashlib.sha256()
     digest.update(ca.__version__.encode())
-    digest.update(inspect.getsource(separable._jacobian_kernel).encode())
-    digest.update(inspect.getsource(separable._hessian_kernel).encode())
+    digest.update(inspect.getsource(separable._derive_jacobian).encode())
+    digest.update(inspect.getsource(separable._derive_block).encode())
     serialised: dict = {}
     for k in kernels:
         e = k.element

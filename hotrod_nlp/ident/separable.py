@@ -26,6 +26,7 @@ unconstrained optimization of partially separable functions" (1982).
 
 from __future__ import annotations
 
+from collections import OrderedDict
 from dataclasses import dataclass
 
 import casadi as ca
@@ -91,16 +92,64 @@ class Kernel:
         return self.element.instances
 
 
+#: Most derived kernels kept (:func:`_derived`): the NLPs of one pipeline run share at most a few
+#: dozen element functions (the steady and free fits share every interval kernel).
+DERIVED_KERNELS_KEPT = 128
+
+# (kind, id(function), id(residual)) -> (function, residual, derived kernel), least recently used first.
+# The functions are held, so their ids stay theirs while the entry lives.
+_DERIVED: "OrderedDict[tuple, tuple]" = OrderedDict()
+
+
+def _derived(kind: str, e: Element, derive) -> ca.Function:
+    """``derive(e)``, once per element function: an NLP built from the same SX functions (the free fit
+    after the steady one; transcription keeps its element functions per shape) derives each
+    Jacobian and Hessian kernel once -- 0.07 s per Hot Rod NLP, mostly ``ca.hessian``."""
+    key = (kind, id(e.function), id(e.residual))
+    found = _DERIVED.get(key)
+    if found is not None:
+        _DERIVED.move_to_end(key)
+        return found[2]
+    kernel = derive(e)
+    _DERIVED[key] = (e.function, e.residual, kernel)
+    while len(_DERIVED) > DERIVED_KERNELS_KEPT:
+        _DERIVED.popitem(last=False)
+    return kernel
+
+
 def _jacobian_kernel(e: Element) -> ca.Function:
+    """``(z, d) -> dr/dz`` of element ``e``, dense (derived once per element function)."""
+    return _derived("jacobian", e, _derive_jacobian)
+
+
+def _hessian_kernel(e: Element, gauss_newton: bool) -> ca.Function:
+    """``(z, d, lam) -> nabla^2_zz (lam' r)`` of element ``e``, dense; with ``gauss_newton`` the
+    Gauss-Newton block of a residual element (zero for an element without a residual form).  Derived
+    once per element function."""
+    if gauss_newton:
+        return _derived("gauss-newton", e, _derive_gauss_newton)
+    return _derived("hessian", e, _derive_hessian)
+
+
+def _derive_jacobian(e: Element) -> ca.Function:
     """``(z, d) -> dr/dz`` of element ``e``, dense."""
     zs = ca.SX.sym("z", e.size_var)
     ds = ca.SX.sym("d", e.function.size1_in(1))
     return ca.Function("element_jac", [zs, ds], [ca.densify(ca.jacobian(e.function(zs, ds), zs))])
 
 
-def _hessian_kernel(e: Element, gauss_newton: bool) -> ca.Function:
-    """``(z, d, lam) -> nabla^2_zz (lam' r)`` of element ``e``, dense; with ``gauss_newton`` the
-    Gauss-Newton block of a residual element (zero for an element without a residual form)."""
+def _derive_hessian(e: Element) -> ca.Function:
+    """The exact Hessian kernel of ``e`` (:func:`_hessian_kernel`)."""
+    return _derive_block(e, gauss_newton=False)
+
+
+def _derive_gauss_newton(e: Element) -> ca.Function:
+    """The Gauss-Newton Hessian kernel of ``e`` (:func:`_hessian_kernel`)."""
+    return _derive_block(e, gauss_newton=True)
+
+
+def _derive_block(e: Element, gauss_newton: bool) -> ca.Function:
+    """``(z, d, lam) -> nabla^2_zz (lam' r)`` of element ``e``, dense, or its Gauss-Newton block."""
     nz = e.size_var
     zs = ca.SX.sym("z", nz)
     ds = ca.SX.sym("d", e.function.size1_in(1))

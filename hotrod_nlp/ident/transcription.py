@@ -93,6 +93,16 @@ PROBLEM_CACHE_SIZE = 16
 PROBLEM_CACHE_SAMPLES = 400_000
 
 
+#: Most element-function sets kept across NLP builds (:meth:`ShootingProblem._element_functions`), the
+#: least recently used dropped first: a pipeline run on one log uses about a dozen (four models, a few
+#: interval lengths, four kinds).
+ELEMENT_FUNCTIONS_KEPT = 64
+
+
+# (model, hold, substeps, delay window, kind, length) -> the element functions, least recently used first.
+_ELEMENT_FUNCTIONS: OrderedDict = OrderedDict()
+
+
 #: Newton's method for the steady state: at most this many iterations, until the step is below
 #: this relative tolerance.
 STEADY_STATE_ITERATIONS = 50
@@ -407,6 +417,45 @@ class ShootingProblem:
             rows += [self._span("u_delayed", starts, steps + self.delay_window + 1), self._span("t_start", starts, steps)]
         return np.hstack(rows + [self._data(count, "h", "x_offset", "x_scale", "p_scale")])
 
+    def _element_functions(self, kind: str, length: int, build) -> tuple:
+        """``build()``'s element functions of ``kind`` over intervals of ``length`` samples, built once per
+        shape (:data:`_ELEMENT_FUNCTIONS`): they depend on the model, the hold, the RK4 steps, the delay
+        window and the length, not on the record, so the steady and free NLPs of one log (and every
+        log of that shape) share them, and with them their derived kernels (separable)."""
+        key = (self.model, self.hold, self.substeps, self.delay_window, kind, int(length))
+        found = _ELEMENT_FUNCTIONS.get(key)
+        if found is None:
+            found = _ELEMENT_FUNCTIONS[key] = build()
+            while len(_ELEMENT_FUNCTIONS) > ELEMENT_FUNCTIONS_KEPT:
+                _ELEMENT_FUNCTIONS.popitem(last=False)
+        else:
+            _ELEMENT_FUNCTIONS.move_to_end(key)
+        return found
+
+    def _residual_functions(self, length):
+        """``(residual2, residual_root, residual)`` of an interval of ``length`` samples (z = (p~, phi,
+        x~_node)): the weighted squared residuals, their square roots (Gauss-Newton) and the weighted
+        residuals in PV units (the covariance)."""
+        npar = self.np
+        z, d, d_u, shared, p = self._interval_symbols(length, length - 1, True)
+        states = self._run(z[npar + 1:], p, z[npar], d_u, shared, length - 1)
+        x_offset, x_scale = shared[1], shared[2]
+        resid = ca.vertcat(*[(self.y_fn(x_offset + x_scale * x, p) - d[i]) / x_scale for i, x in enumerate(states)])
+        weight = d[length: 2 * length]
+        return (ca.Function("residual2", [z, d], [ca.dot(weight, resid**2)]),
+                ca.Function("residual_root", [z, d], [ca.sqrt(weight) * resid]),
+                ca.Function("residual", [z, d], [ca.sqrt(weight) * resid * x_scale]))
+
+    def _last_residual_functions(self):
+        """``(residual2_last, residual_root_last, residual_last)`` of the last sample: z = (p~, x~_last);
+        d = (pv, weight, x_offset, x_scale, p_scale)."""
+        npar, nx = self.np, self.nx
+        z, d = ca.SX.sym("z", npar + nx), ca.SX.sym("d", 4 + npar)
+        resid = (self.y_fn(d[2] + d[3] * z[npar:], z[:npar] * d[4:]) - d[0]) / d[3]
+        return (ca.Function("residual2_last", [z, d], [d[1] * resid**2]),
+                ca.Function("residual_root_last", [z, d], [ca.sqrt(d[1]) * resid]),
+                ca.Function("residual_last", [z, d], [ca.sqrt(d[1]) * resid * d[3]]))
+
     def _residual_elements(self):
         """The squared residuals (objective) and the weighted residuals (Gauss-Newton), one element
         kind per interval length and one for the last sample, in sample order.
@@ -415,32 +464,33 @@ class ShootingProblem:
         states it integrates from the node's: z = (p~, phi, x~_node).  The last sample's element
         sees only the last node: z = (p~, x~_last); d = (pv, weight, x_offset, x_scale, p_scale).
         """
-        npar, nx = self.np, self.nx
+        npar = self.np
         objectives, residuals = [], []
         for length, intervals in self._interval_kinds():
-            z, d, d_u, shared, p = self._interval_symbols(length, length - 1, True)
-            states = self._run(z[npar + 1:], p, z[npar], d_u, shared, length - 1)
-            x_offset, x_scale = shared[1], shared[2]
-            resid = ca.vertcat(*[(self.y_fn(x_offset + x_scale * x, p) - d[i]) / x_scale for i, x in enumerate(states)])
-            weight = d[length: 2 * length]
+            squared, root, weighted = self._element_functions("residual", length,
+                                                              lambda: self._residual_functions(length))
             starts = self.interval_start[intervals]
             var = np.hstack([np.tile(np.arange(npar + 1), (len(intervals), 1)), self._node(intervals)])
             data = self._interval_data(starts, length, length - 1, True)
-            objectives.append(Element(ca.Function("residual2", [z, d], [ca.dot(weight, resid**2)]), var, data,
-                                      ca.Function("residual_root", [z, d], [ca.sqrt(weight) * resid])))
+            objectives.append(Element(squared, var, data, root))
             # the weighted residual in PV units, for the Gauss-Newton covariance
-            residuals.append(Element(ca.Function("residual", [z, d], [ca.sqrt(weight) * resid * x_scale]), var, data))
-        z, d = ca.SX.sym("z", npar + nx), ca.SX.sym("d", 4 + npar)
-        resid = (self.y_fn(d[2] + d[3] * z[npar:], z[:npar] * d[4:]) - d[0]) / d[3]
+            residuals.append(Element(weighted, var, data))
+        squared, root, weighted = self._element_functions("residual_last", 1, self._last_residual_functions)
         last = [self.n_nodes - 1]
         var = np.hstack([np.arange(npar)[None, :], self._node(last)])
         idx_pv, _ = self._layout["pv"]
         idx_w, _ = self._layout["weight"]
         data = np.hstack([[[idx_pv[-1], idx_w[-1]]], self._data(1, "x_offset", "x_scale", "p_scale")])
-        objectives.append(Element(ca.Function("residual2_last", [z, d], [d[1] * resid**2]), var, data,
-                                  ca.Function("residual_root_last", [z, d], [ca.sqrt(d[1]) * resid])))
-        residuals.append(Element(ca.Function("residual_last", [z, d], [ca.sqrt(d[1]) * resid * d[3]]), var, data))
+        objectives.append(Element(squared, var, data, root))
+        residuals.append(Element(weighted, var, data))
         return objectives, residuals
+
+    def _trajectory_function(self, length):
+        """The scaled states of an interval of ``length`` samples from its node (z = (p~, phi, x~_node))."""
+        npar = self.np
+        z, d, d_u, shared, p = self._interval_symbols(length, length - 1, False)
+        states = self._run(z[npar + 1:], p, z[npar], d_u, shared, length - 1)
+        return ca.Function("trajectory", [z, d], [ca.vertcat(*states)])
 
     def _trajectory(self):
         """MX expression of the scaled states at every sample (nx x n) from the decision vector and
@@ -448,14 +498,21 @@ class ShootingProblem:
         npar, nx = self.np, self.nx
         pieces = []
         for length, intervals in self._interval_kinds():
-            z, d, d_u, shared, p = self._interval_symbols(length, length - 1, False)
-            states = self._run(z[npar + 1:], p, z[npar], d_u, shared, length - 1)
+            function = self._element_functions("trajectory", length, lambda: self._trajectory_function(length))
             var = np.hstack([np.tile(np.arange(npar + 1), (len(intervals), 1)), self._node(intervals)])
-            element = Element(ca.Function("trajectory", [z, d], [ca.vertcat(*states)]), var,
+            element = Element(function, var,
                               self._interval_data(self.interval_start[intervals], length, length - 1, False))
             pieces.append((intervals, ca.reshape(self._nlp.values(element), nx, length * len(intervals))))
         last = self._nlp.w[self._node([self.n_nodes - 1])[0].tolist()]
         return ca.horzcat(*[piece for _, piece in pieces], last)
+
+    def _continuity_function(self, length):
+        """x_end(x_node) - x_next over an interval of ``length`` samples, scaled."""
+        npar, nx = self.np, self.nx
+        z_node, d, d_u, shared, p = self._interval_symbols(length, length, False)
+        z_next = ca.SX.sym("z_next", nx)
+        x_end = self._run(z_node[npar + 1:], p, z_node[npar], d_u, shared, length)[-1]
+        return ca.Function("continuity", [ca.vertcat(z_node, z_next), d], [x_end - z_next])
 
     def _continuity_element(self):
         """x_node+1 = the interval map run over the shooting interval from x_node, scaled, one element
@@ -463,15 +520,13 @@ class ShootingProblem:
         x_scale, p_scale)."""
         if self.n_load:
             return [self._load_continuity_element()]
-        npar, nx = self.np, self.nx
+        npar = self.np
         elements = []
         for length, intervals in self._interval_kinds():
-            z_node, d, d_u, shared, p = self._interval_symbols(length, length, False)
-            z_next = ca.SX.sym("z_next", nx)
-            x_end = self._run(z_node[npar + 1:], p, z_node[npar], d_u, shared, length)[-1]
+            function = self._element_functions("continuity", length, lambda: self._continuity_function(length))
             var = np.hstack([np.tile(np.arange(npar + 1), (len(intervals), 1)), self._node(intervals),
                              self._node(intervals + 1)])
-            elements.append(Element(ca.Function("continuity", [ca.vertcat(z_node, z_next), d], [x_end - z_next]), var,
+            elements.append(Element(function, var,
                                     self._interval_data(self.interval_start[intervals], length, length, False)))
         return elements
 
