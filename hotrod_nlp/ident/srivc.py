@@ -59,10 +59,17 @@ form of :math:`1/\hat A`, or of :math:`1/\hat A^2` for the instrument) samples t
 :math:`x_{k+1} = \Phi x_k + \Gamma_1 u_{k-m-1} + \Gamma_0 u_{k-m}`, with the integrals from one
 matrix exponential (Van Loan 1978).  The PV, a sampled continuous signal, is filtered with
 linear interpolation between samples (first-order hold).  Each discrete filter runs as its state
-recursion, every sample at once by a doubling scan in numpy (:func:`state_scan`); the PV, the inputs
-and the free response of one prefilter are one scan, and the matrix exponentials of one iteration
-one batched evaluation.  The module imports numpy only (``scipy.signal`` alone costs about 1 s of
-CPU to import, more than the rest of ``hotrod fit``).
+recursion.  Where a C compiler is present the recursions are a small C library compiled once per
+machine and cached (:mod:`hotrod_nlp.compiled`): one pass over the samples per iteration runs the
+prefilter of the CV, of the PV and of the free response and the instrument's filter, and sums the
+regression's products (:func:`_normal_equations`); the output-error refit's filters run in C too
+(:func:`_filter`), and so do those of a run with a load, whose regression (the one-pass kernel has
+no load regressors) is assembled in numpy.  Without a compiler or with ``HOTROD_NO_NATIVE=1`` the
+filters are numpy drives run every sample at once by a doubling scan (:func:`_doubling_scan`): the
+same numbers to round-off (``tests/test_srivc.py``; the Hot Rod's start moves by 1e-10 relative
+between the two).  The matrix exponentials of one iteration are one
+batched evaluation.  The module imports numpy only (``scipy.signal`` alone costs about 1 s of CPU
+to import, more than the rest of ``hotrod fit``).
 
 Dead time
 ---------
@@ -75,7 +82,10 @@ when the answer is already determined: a model that starts at rest is flat until
 inputs first move, so the spread of the PV over that prefix bounds its MSE from below, and the
 bound grows with the delay (:func:`_prefix_bound`); once the bound at the previous grid delay
 exceeds the best MSE so far, no longer delay can win (the Hot Rod: 5 grid runs instead of 25,
-the same result).  With ``ic="free"`` there is no such bound and every grid delay is run.
+the same result).  With ``ic="free"`` there is no such bound and every grid delay is run: over the
+prefix the model is its level plus the free response of a stable A, two decaying exponentials or
+an oscillation damped as slowly as :data:`STABILITY_MARGIN` allows, which can follow the PV there,
+so the prefix's spread bounds nothing.
 The grid's runs only rank its delays and start the refinement, so they stop at
 :data:`GRID_TOLERANCE`; every refinement run, and a grid run that stays the best, converges to
 :data:`TOLERANCE`.
@@ -154,7 +164,9 @@ _SCAN_FLOOR = 1e-22
 NATIVE_SCAN_STATES = 4
 # the C recursion's compiler flags: optimised, but IEEE-exact (no reassociation, no fused multiply-add),
 # as the closed loop's (tuning/native.py), at -O3, which unrolls the loops over the states (measured on
-# 3 rows of 86 400 samples: 2.0 / 3.8 ns per row and sample with 3 / 4 states, against 8.4 / 13 at -O2)
+# 3 rows of 86 400 samples: 2.0 / 3.8 ns per row and sample with 3 / 4 states, against 8.4 / 13 at -O2;
+# the one-pass normal equations 0.6 ms against 1.2-1.5 ms per iteration).  The library compiles once
+# per machine in about 0.75 s of CPU (gcc 12), then loads from the cache
 _C_FLAGS = ("-O3", "-fPIC", "-shared", "-fno-fast-math", "-ffp-contract=off", "-fno-strict-aliasing")
 # _expm: scale until the norm is below this, then a Taylor series of _TAYLOR_TERMS terms.
 _EXPM_NORM = 0.5
@@ -391,9 +403,9 @@ void hotrod_filter(long rows, long n, long n_samples, const double *Phi, const d
    par: P1 (ORD x ORD), zoh0, zoh1, foh0, foh1, a (ORD each), g (ORD), P2 (2 ORD x 2 ORD), zoh0, zoh1,
    z (2 ORD each), b0.  out: M (np x np), r (np), scale (np), np = ORD + 2 (+ ORD with FREE). */
 #define NE_BLOCK 256
-#define NORMAL_N(ORD, FREE, IV) \
-static void normal_##ORD##_##FREE##_##IV(long N, const double *par, const double *w, const double *y, \
-                                         double *out) { \
+#define NORMAL_N(ORD, FREE) \
+static void normal_##ORD##_##FREE(long N, const double *par, const double *w, const double *y, double *out, \
+                                  const int IV) { \
     enum { NP = ORD + 2 + (FREE ? ORD : 0), N2 = 2 * ORD }; \
     const double *P1 = par, *zoh0 = P1 + ORD * ORD, *zoh1 = zoh0 + ORD, *foh0 = zoh1 + ORD; \
     const double *foh1 = foh0 + ORD, *ac = foh1 + ORD, *g = ac + ORD, *P2 = g + ORD; \
@@ -459,28 +471,24 @@ static void normal_##ORD##_##FREE##_##IV(long N, const double *par, const double
         out[NP * NP + NP + i] = sc[i]; \
     } \
 }
-NORMAL_N(1, 0, 0)
-NORMAL_N(1, 0, 1)
-NORMAL_N(1, 1, 0)
-NORMAL_N(1, 1, 1)
-NORMAL_N(2, 0, 0)
-NORMAL_N(2, 0, 1)
-NORMAL_N(2, 1, 0)
-NORMAL_N(2, 1, 1)
+NORMAL_N(1, 0)
+NORMAL_N(1, 1)
+NORMAL_N(2, 0)
+NORMAL_N(2, 1)
 
 /* the normal equations of an order 1 or 2 SRIVC iteration (above); free, iv: 0 or 1 */
 void hotrod_srivc_normal(long order, long free, long iv, long n_samples, const double *par, const double *w,
                          const double *y, double *out) {
     long key = 4 * order + 2 * free + iv;
     switch (key) {
-    case 4: normal_1_0_0(n_samples, par, w, y, out); break;
-    case 5: normal_1_0_1(n_samples, par, w, y, out); break;
-    case 6: normal_1_1_0(n_samples, par, w, y, out); break;
-    case 7: normal_1_1_1(n_samples, par, w, y, out); break;
-    case 8: normal_2_0_0(n_samples, par, w, y, out); break;
-    case 9: normal_2_0_1(n_samples, par, w, y, out); break;
-    case 10: normal_2_1_0(n_samples, par, w, y, out); break;
-    case 11: normal_2_1_1(n_samples, par, w, y, out); break;
+    case 4: normal_1_0(n_samples, par, w, y, out, 0); break;
+    case 5: normal_1_0(n_samples, par, w, y, out, 1); break;
+    case 6: normal_1_1(n_samples, par, w, y, out, 0); break;
+    case 7: normal_1_1(n_samples, par, w, y, out, 1); break;
+    case 8: normal_2_0(n_samples, par, w, y, out, 0); break;
+    case 9: normal_2_0(n_samples, par, w, y, out, 1); break;
+    case 10: normal_2_1(n_samples, par, w, y, out, 0); break;
+    case 11: normal_2_1(n_samples, par, w, y, out, 1); break;
     }
 }
 """ % {"states": NATIVE_SCAN_STATES}
@@ -879,15 +887,19 @@ def _output_error_linear(ws: _Workspace, poly, dead_time) -> tuple:
     m, phi = _split_delay(dead_time, ws.h)
     d, = ws.discrete([poly], phi)
     w = ws.basis(m)
-    states = _filter(d, w, impulse=ws.free)
+    states = _filter(d, w, impulse=ws.free, keep=1)
     inputs = ws.expand(states[:w.shape[0], 0])
-    cols = [inputs.T, np.ones((ws.u.size, 1))]
+    k = inputs.shape[0]
+    # the columns (inputs, level, free response) stored as rows: A is their transpose, in the column
+    # order LAPACK works in (lstsq then copies it without strides)
+    columns = np.empty((k + 1 + (d.g.size if ws.free else 0), ws.u.size))
+    columns[:k] = inputs
+    columns[k] = 1.0
     if ws.free:
-        cols.append(states[-1].T)
-    A = np.column_stack(cols)
+        columns[k + 1:] = states[-1]
+    A = columns.T
     coef, *_ = np.linalg.lstsq(A, ws.pv, rcond=None)
     err = ws.pv - A @ coef
-    k = inputs.shape[0]
     return float(coef[0]), coef[1:k].copy(), float(coef[k]), coef[k + 1:].copy(), float(np.mean(err * err))
 
 
