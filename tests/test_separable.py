@@ -46,3 +46,43 @@ def test_jacobian_and_hessian_match_automatic_differentiation(built):
     np.testing.assert_allclose(np.array(ca.densify(hess)), H_auto, rtol=1e-10, atol=1e-10 * np.abs(H_auto).max())
     # and the declared sparsity covers every nonzero CasADi finds
     assert np.all((np.abs(H_auto) > 0) <= (np.array(ca.densify(ca.DM(hess.sparsity(), 1))) > 0))
+
+
+# The assembly's own pieces against independent sums: numpy's, and CasADi's own triplet sparsity.
+
+@pytest.mark.parametrize("max_count", [1, 3, 40], ids=["single", "states-like", "parameters-like"])
+def test_sum_duplicates_adds_every_contribution_in_position_order(max_count):
+    rng = np.random.default_rng(11)
+    n_target, n_source = 300, 20000
+    counts = rng.integers(1, max_count + 1, n_target)
+    target = np.repeat(np.arange(n_target), counts)
+    position = rng.permutation(n_source)[:target.size]
+    shuffle = rng.permutation(target.size)            # contributions in no particular order
+    target, position = target[shuffle], position[shuffle]
+    values = rng.normal(size=n_source) * 10.0 ** rng.integers(-8, 8, n_source)
+    blocks = [ca.MX.sym("a", 1000), ca.MX.sym("b", n_source - 1000)]
+    summed = ca.Function("summed", blocks, [separable._sum_duplicates(blocks, target, position, n_target)])
+    got = np.array(summed(values[:1000], values[1000:])).ravel()
+    # truth: a plain loop adding each entry's contributions from 0.0 in increasing position, the
+    # order of the summing matrix this replaced (its product runs column by column); the same
+    # additions in the same order, so equal to the last bit (tolerance 0)
+    expected = np.zeros(n_target)
+    for c in np.argsort(position, kind="stable"):
+        expected[target[c]] += values[position[c]]
+    np.testing.assert_array_equal(got, expected)
+    # and, independently, numpy's unordered sum agrees to rounding (1e-12 of the largest term)
+    unordered = np.bincount(target, weights=values[position], minlength=n_target)
+    np.testing.assert_allclose(got, unordered, rtol=0, atol=1e-12 * np.abs(values).max())
+
+
+def test_compressed_column_sparsity_equals_casadi_triplet():
+    rng = np.random.default_rng(5)
+    rows, cols = rng.integers(0, 500, 3000), rng.integers(0, 400, 3000)
+    key = np.unique(cols * 500 + rows)                # distinct entries, by column then row
+    cols, rows = np.divmod(key, 500)
+    ours = separable._compressed_column(500, 400, rows, cols)
+    # truth: CasADi's own triplet constructor on the same entries (which sorts them itself)
+    reference = ca.Sparsity.triplet(500, 400, rows.tolist(), cols.tolist())
+    assert ours == reference
+    assert ours.nnz() == key.size
+

@@ -26,13 +26,14 @@ unconstrained optimization of partially separable functions" (1982).
 
 from __future__ import annotations
 
+import ctypes
 from collections import OrderedDict
 from dataclasses import dataclass
 
 import casadi as ca
 import numpy as np
 
-__all__ = ["Element", "Kernel", "SeparableNLP"]
+__all__ = ["Element", "Kernel", "SeparableNLP", "release_free_memory", "RELEASE_MIN_VARIABLES", "MAX_SUM_LAYERS"]
 
 
 @dataclass
@@ -164,11 +165,111 @@ def _derive_block(e: Element, gauss_newton: bool) -> ca.Function:
     return ca.Function("element_hess", [zs, ds, ls], [ca.densify(block)])
 
 
+#: Decision variables from which an NLP's build hands the C heap's free memory back to the system
+#: (:func:`release_free_memory`): about 6 000 samples at 16 per node; below it there is little to hand back.
+RELEASE_MIN_VARIABLES = 1_000
+
+
+def _c_library():
+    """The process's own C symbols, for glibc's ``malloc_trim`` (None where they cannot be loaded;
+    numpy has imported ctypes already)."""
+    try:
+        return ctypes.CDLL(None)
+    except OSError:
+        return None
+
+
+_LIBC = _c_library()
+
+
+def release_free_memory() -> None:
+    """Hand the C heap's free pages back to the system (glibc ``malloc_trim(0)``; nothing elsewhere).
+
+    Building a large NLP frees as much as it keeps (index arithmetic, CasADi's temporaries), and
+    glibc keeps freed pages mapped: measured at 500 000 samples, 226 MB of a 696 MB process after
+    the Hessian's assembly, and the previous NLP's pages after the problem cache dropped it.  The
+    solve's and the covariance's working memory then come on top of them, so releasing them
+    lowers the process's peak by as much."""
+    trim = getattr(_LIBC, "malloc_trim", None)
+    if trim is not None:
+        trim(0)
+
+
+def _ints(values: np.ndarray) -> memoryview:
+    """Integer indices as CasADi takes them without a Python list: a buffer of int64.
+
+    ``.tolist()`` makes one Python int per entry (about 36 bytes each, against 8 here): at a million
+    samples the lists of one NLP's index vectors alone were most of a gigabyte for a moment, and the
+    freed ints left the heap fragmented.  CasADi reads the buffer as it reads a list (same result)."""
+    return memoryview(np.ascontiguousarray(values, dtype=np.int64).ravel())
+
+
 def _gather(vector: ca.MX, index: np.ndarray) -> ca.MX:
     """vector[index] as a (columns, instances) matrix: one column per instance."""
     if index.shape[1] == 0:
         return ca.MX(0, index.shape[0])
-    return ca.reshape(vector[index.ravel().tolist()], index.shape[1], index.shape[0])
+    return ca.reshape(vector[_ints(index.ravel())], index.shape[1], index.shape[0])
+
+
+def _compressed_column(n_rows: int, n_cols: int, rows: np.ndarray, cols: np.ndarray) -> ca.Sparsity:
+    """The sparsity of entries (rows, cols) that are in compressed-column order already (by column, then
+    row, none repeated): its column pointers counted here, so CasADi neither sorts nor checks for
+    duplicates (``Sparsity.triplet`` does both, on copies)."""
+    colind = np.zeros(n_cols + 1, np.int64)
+    np.cumsum(np.bincount(cols, minlength=n_cols), out=colind[1:])
+    return ca.Sparsity(int(n_rows), int(n_cols), _ints(colind), _ints(rows))
+
+
+#: Most layers of gathers :func:`_sum_duplicates` adds before it leaves the remaining contributions to a
+#: constant summing matrix (each layer costs one index per distinct entry; a contribution to the matrix
+#: about four words).
+MAX_SUM_LAYERS = 8
+
+
+def _sum_duplicates(blocks: list, target: np.ndarray, position: np.ndarray, n_target: int) -> ca.MX:
+    r"""The vector :math:`t` of ``n_target`` entries with :math:`t_u = \sum_{c:\ target_c = u} s_{position_c}`,
+    every entry's contributions added in increasing ``position``, :math:`s` the nonzeros of ``blocks``
+    one after the other (MX column vectors).
+
+    Equivalent to the sparse product :math:`S s` with :math:`S_{u,p} = 1` at each contribution (the
+    former summing matrix over every block entry, four words each), built instead as a few
+    *layers*: layer :math:`\ell` gathers each entry's :math:`\ell`-th contribution (a zero where it
+    has none), so an entry touched by two or three element instances -- a state's -- costs one index
+    per layer; the contributions past the last layer (the parameters', one per instance) go through
+    a summing matrix over those alone, accumulated onto the layers (``mac``).  The additions are
+    made in the same order as by the product, so the sums are the same to the last bit.
+    """
+    if n_target == 0:
+        return ca.MX(0, 1)
+    order = np.lexsort((position, target))
+    target, position = target[order], position[order]
+    del order
+    counts = np.bincount(target, minlength=n_target)
+    first = np.zeros(n_target + 1, np.int64)
+    np.cumsum(counts, out=first[1:])
+    rank = np.arange(target.size) - first[target]   # the contribution's place among its entry's
+    # L layers cost L * n_target indices, plus about 4 words per contribution left over
+    layers = int(np.argmin([L * n_target + 4 * (target.size - np.minimum(counts, L).sum())
+                            for L in range(1, MAX_SUM_LAYERS + 1)])) + 1
+    zero = sum(int(b.numel()) for b in blocks)   # the position of the zero appended to s
+    padded = ca.vertcat(*blocks, ca.MX.zeros(1))
+    total = None
+    for layer in range(layers):
+        index = np.full(n_target, zero, np.int64)
+        pick = rank == layer
+        index[target[pick]] = position[pick]
+        gathered = padded[_ints(index)]
+        total = gathered if total is None else total + gathered
+    rest = rank >= layers
+    if np.any(rest):
+        # one column per left-over contribution (in position order within each entry: target-major
+        # order is column order here, and mac adds column by column)
+        r_target, r_position = target[rest], position[rest]
+        by_position = np.argsort(r_position, kind="stable")
+        r_target, r_position = r_target[by_position], r_position[by_position]
+        summing = ca.DM(_compressed_column(n_target, r_target.size, r_target, np.arange(r_target.size)), 1.0)
+        total = ca.mac(summing, padded[_ints(r_position)], total)
+    return total
 
 
 class SeparableNLP:
@@ -202,9 +303,13 @@ class SeparableNLP:
             raise ValueError(f"unknown Hessian {hessian!r}")
         self.hessian = hessian
         self.n_var, self.n_par = n_var, n_par
+        self._large = n_var >= RELEASE_MIN_VARIABLES
+        if self._large:
+            release_free_memory()   # what an NLP dropped before this one left behind
         self.w = ca.MX.sym("w", n_var)
         self.P = ca.MX.sym("P", n_par)
         self.objective, self.constraints = objective, constraints
+        self._gathered = {}
         self._kernels = {}
         kernels = self.kernels()
         evaluated = compile_kernels(kernels) if compile_kernels is not None else [k.function for k in kernels]
@@ -241,7 +346,21 @@ class SeparableNLP:
 
     def values(self, e: Element) -> ca.MX:
         """The element's values at every instance, one column per instance (MX in ``w`` and ``P``)."""
-        return self._kernel(e, "value").map(e.instances)(_gather(self.w, e.var_index), _gather(self.P, e.data_index))
+        return self._kernel(e, "value").map(e.instances)(*self._inputs(e))
+
+    def _inputs(self, e: Element) -> tuple:
+        """``(z, d)``: the element's variables and data at every instance, one column per instance.
+
+        Gathered once per index array and shared by every expression of the NLP (the objective, the
+        Jacobian, the Hessian, the covariance's Jacobians): each gather holds its index vector, one
+        word per entry, and the data of the residual elements are about five per sample."""
+        out = []
+        for vector, index in ((self.w, e.var_index), (self.P, e.data_index)):
+            key = (vector.name(), id(index))
+            if key not in self._gathered:
+                self._gathered[key] = (index, _gather(vector, index))   # the index kept: its id stays its own
+            out.append(self._gathered[key][1])
+        return tuple(out)
 
     def stack_and_jacobian(self, elements, n_rows):
         """Stacked values and their sparse Jacobian with respect to ``w`` (MX expressions)."""
@@ -249,7 +368,7 @@ class SeparableNLP:
         row0 = pos0 = 0
         for e in elements:
             m, nz, k = e.size_out, e.size_var, e.instances
-            z, d = _gather(self.w, e.var_index), _gather(self.P, e.data_index)
+            z, d = self._inputs(e)
             values.append(ca.vec(self._kernel(e, "value").map(k)(z, d)))
             blocks.append(ca.vec(self._kernel(e, "jacobian").map(k)(z, d)))  # (m, nz*k), column-major
             # entry (instance i, local variable c, output r) sits at (i*nz + c)*m + r of that vec
@@ -263,8 +382,9 @@ class SeparableNLP:
             return ca.MX(0, 1), ca.MX(0, self.n_var)
         rows, cols, positions = np.concatenate(rows), np.concatenate(cols), np.concatenate(positions)
         order = np.lexsort((rows, cols))  # compressed-column order of the nonzeros
-        sp = ca.Sparsity.triplet(n_rows, self.n_var, rows[order].tolist(), cols[order].tolist())
-        nonzeros = ca.vertcat(*blocks)[positions[order].tolist()]
+        sp = _compressed_column(n_rows, self.n_var, rows[order], cols[order])
+        del rows, cols
+        nonzeros = ca.vertcat(*blocks)[_ints(positions[order])]
         return ca.vertcat(*values), ca.MX(sp, nonzeros)
 
     def _hessian(self, lam_f, lam_g):
@@ -280,7 +400,7 @@ class SeparableNLP:
                 else:
                     lam = ca.reshape(lam_g[lam_row: lam_row + m * k], m, k)
                     lam_row += m * k
-                z, d = _gather(self.w, e.var_index), _gather(self.P, e.data_index)
+                z, d = self._inputs(e)
                 blocks.append(ca.vec(hess_fn.map(k)(z, d, lam)))  # (nz, nz*k), column-major
                 # entry (instance i, a, b) sits at (i*nz + b)*nz + a of that vec
                 i, a, b = np.meshgrid(np.arange(k), np.arange(nz), np.arange(nz), indexing="ij")
@@ -292,15 +412,14 @@ class SeparableNLP:
                 pos0 += k * nz * nz
         rows, cols, positions = np.concatenate(rows), np.concatenate(cols), np.concatenate(positions)
         # unique (row, col) in compressed-column order; entries shared between instances (the
-        # parameters appear in every element) are summed by a constant sparse matrix
+        # parameters appear in every element) are summed (_sum_duplicates)
         key = cols.astype(np.int64) * self.n_var + rows
+        del rows, cols
         unique, inverse = np.unique(key, return_inverse=True)
+        del key
         u_cols, u_rows = np.divmod(unique, self.n_var)
-        # (built as a CasADi sparsity directly: converting a large scipy matrix is slow)
-        summing = ca.DM(ca.Sparsity.triplet(int(unique.size), int(pos0), inverse.ravel().tolist(), positions.tolist()), 1.0)
-        nonzeros = ca.mtimes(summing, ca.vertcat(*blocks))
-        sp = ca.Sparsity.triplet(self.n_var, self.n_var, u_rows.tolist(), u_cols.tolist())
-        return ca.MX(sp, nonzeros)
+        nonzeros = _sum_duplicates(blocks, inverse.ravel(), positions, int(unique.size))
+        return ca.MX(_compressed_column(self.n_var, self.n_var, u_rows, u_cols), nonzeros)
 
     def solver(self, name="separable", options=None):
         """IPOPT on this NLP with the assembled Jacobian and Hessian."""
@@ -308,4 +427,9 @@ class SeparableNLP:
         # The objective gradient is left to CasADi: reverse mode through the mapped residuals is
         # cheap and needs no colouring.
         opts.update({"jac_g": self.jac_g, "hess_lag": self.hess_lag})
-        return ca.nlpsol(name, "ipopt", {"x": self.w, "p": self.P, "f": self.f, "g": self.g}, opts)
+        if self._large:
+            release_free_memory()   # the build's temporaries, before the solver's memory comes on top
+        solver = ca.nlpsol(name, "ipopt", {"x": self.w, "p": self.P, "f": self.f, "g": self.g}, opts)
+        if self._large:
+            release_free_memory()
+        return solver
