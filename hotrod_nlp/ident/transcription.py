@@ -148,6 +148,9 @@ def _ipopt_options(n: int, max_iter: int) -> dict:
         # 1.6x faster than MUMPS's automatic choice at N = 16000
         "ipopt.mumps_pivot_order": 6,
         "ipopt.max_wall_time": float(WALL_TIME_BASE + WALL_TIME_PER_SAMPLE * n),
+        # the fit never reads the multipliers of the NLP parameters (the data): without them nlpsol
+        # builds no reverse sweep of the whole NLP with respect to P (0.30 -> 0.14 s at N = 86 400)
+        "calc_lam_p": False,
     }
 
 
