@@ -412,3 +412,30 @@ def test_one_pass_normal_equations_are_the_regression(order):
             assert M == pytest.approx(instruments @ phi.T, rel=1e-12, abs=1e-12 * np.max(np.abs(M)))
             assert r == pytest.approx(instruments @ target, rel=1e-12, abs=1e-12 * np.max(np.abs(r)))
             assert scale == pytest.approx(np.max(np.abs(phi), axis=1), rel=1e-12)
+
+
+@pytest.mark.parametrize("order", [1, 2])
+def test_one_pass_output_error_is_least_squares(order):
+    # srivc._output_error_qr (the output-error refit reduced block by block to a QR factor in C)
+    # against numpy.linalg.lstsq on the columns written out from the recursions run sample by sample
+    # (_loop_filter: the prefiltered delayed CV, the level, with ic="free" the free response) and
+    # the PV: coefficients and mean squared error to 1e-10 relative (the two factorisations'
+    # round-off on 700 samples, conditioned by the slow lags), steady and free; a CV that never moves
+    # makes A rank-deficient, where both give the minimum-norm solution (b0 = 0) and the same MSE
+    if not srivc.native_scan_available():
+        pytest.skip("no C compiler here: the refit is numpy's lstsq (tested through SRIVC's results)")
+    rng = np.random.default_rng(10 + order)
+    n_samples = 700                                  # more than two of the kernel's 256-row blocks
+    poly = np.poly([-1 / 30]) if order == 1 else np.poly([-1 / 40, -1 / 9])
+    for u in (np.concatenate([np.zeros(9), rng.normal(size=n_samples - 9)]), np.zeros(n_samples)):
+        pv = 50.0 + rng.normal(size=n_samples) + np.cumsum(u) * 0.01
+        for free in (False, True):
+            ws = srivc._Workspace(u, pv, 1.0, [], free)
+            d, = ws.discrete([poly], 0.3)
+            rows = _loop_filter(d, u[None], np.zeros(n_samples), n_samples, np.zeros(order))
+            A = np.column_stack([rows[0, 0], np.ones(n_samples)] + ([rows[2].T] if free else []))
+            coef = np.linalg.lstsq(A, pv, rcond=None)[0]
+            mse = float(np.mean((pv - A @ coef) ** 2))
+            got, got_mse = srivc._output_error_qr(ws, d, 0)
+            assert got == pytest.approx(coef, rel=1e-10, abs=1e-10 * np.max(np.abs(coef)))
+            assert got_mse == pytest.approx(mse, rel=1e-10)

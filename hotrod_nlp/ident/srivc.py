@@ -62,9 +62,10 @@ linear interpolation between samples (first-order hold).  Each discrete filter r
 recursion.  Where a C compiler is present the recursions are a small C library compiled once per
 machine and cached (:mod:`hotrod_nlp.compiled`): one pass over the samples per iteration runs the
 prefilter of the CV, of the PV and of the free response and the instrument's filter, and sums the
-regression's products (:func:`_normal_equations`); the output-error refit's filters run in C too
-(:func:`_filter`), and so do those of a run with a load, whose regression (the one-pass kernel has
-no load regressors) is assembled in numpy.  Without a compiler or with ``HOTROD_NO_NATIVE=1`` the
+regression's products (:func:`_normal_equations`), and another reduces the output-error refit to
+the triangular factor of its least-squares problem, block by block (:func:`_output_error_qr`).  A
+run with a load (the one-pass kernels have no load regressors) runs its filters in C
+(:func:`_filter`) and assembles its regressions in numpy.  Without a compiler or with ``HOTROD_NO_NATIVE=1`` the
 filters are numpy drives run every sample at once by a doubling scan (:func:`_doubling_scan`): the
 same numbers to round-off (``tests/test_srivc.py``; the Hot Rod's start moves by 1e-10 relative
 between the two).  The matrix exponentials of one iteration are one
@@ -166,7 +167,7 @@ NATIVE_SCAN_STATES = 4
 # as the closed loop's (tuning/native.py), at -O3, which unrolls the loops over the states (measured on
 # 3 rows of 86 400 samples: 2.0 / 3.8 ns per row and sample with 3 / 4 states, against 8.4 / 13 at -O2;
 # the one-pass normal equations 0.6 ms against 1.2-1.5 ms per iteration).  The library compiles once
-# per machine in about 0.75 s of CPU (gcc 12), then loads from the cache
+# per machine in about 0.9 s of CPU (gcc 12), then loads from the cache
 _C_FLAGS = ("-O3", "-fPIC", "-shared", "-fno-fast-math", "-ffp-contract=off", "-fno-strict-aliasing")
 # _expm: scale until the norm is below this, then a Taylor series of _TAYLOR_TERMS terms.
 _EXPM_NORM = 0.5
@@ -491,13 +492,93 @@ void hotrod_srivc_normal(long order, long free, long iv, long n_samples, const d
     case 11: normal_2_1(n_samples, par, w, y, out, 1); break;
     }
 }
+
+/* The output-error refit without a load (hotrod_nlp.ident.srivc._output_error_qr): the rows
+   a_k = (xz[0], 1, xi[0] .. xi[ORD-1] with FREE, PV_k) of the prefilter 1/A's response to the delayed
+   CV w held between samples (xz, from rest) and of its free response (xi), reduced one block of
+   OE_BLOCK rows at a time to the upper-triangular R of the QR factorisation of their whole stack
+   (Householder reflections of [R; block], column by column: R's rows below the diagonal are zero,
+   so each reflection acts on one row of R and the block).  par: P1 (ORD x ORD), zoh0, zoh1, g (ORD
+   each).  out: R (nc x nc, row-major), nc = 3 (+ ORD with FREE). */
+#define OE_BLOCK 256
+__attribute__((noinline)) static void oe_reduce(int nc, double *R, double *B, long m) {
+    /* B: nc columns of m rows each (column-major: B[l * OE_BLOCK + i]); sums in four interleaved parts */
+    long m4 = m - (m & 3), i;
+    for (int j = 0; j < nc; j++) {
+        double *bj = B + j * OE_BLOCK, s0 = 0.0, s1 = 0.0, s2 = 0.0, s3 = 0.0;
+        for (i = 0; i < m4; i += 4) {
+            s0 = s0 + bj[i] * bj[i]; s1 = s1 + bj[i + 1] * bj[i + 1];
+            s2 = s2 + bj[i + 2] * bj[i + 2]; s3 = s3 + bj[i + 3] * bj[i + 3];
+        }
+        for (i = m4; i < m; i++) s0 = s0 + bj[i] * bj[i];
+        double sigma = (s0 + s1) + (s2 + s3);
+        if (sigma == 0.0) continue;
+        double x0 = R[j * nc + j], norm = sqrt(x0 * x0 + sigma);
+        double alpha = x0 > 0.0 ? -norm : norm, v0 = x0 - alpha, vtv = v0 * v0 + sigma;
+        for (int l = j + 1; l < nc; l++) {
+            double *bl = B + l * OE_BLOCK, d0 = 0.0, d1 = 0.0, d2 = 0.0, d3 = 0.0;
+            for (i = 0; i < m4; i += 4) {
+                d0 = d0 + bj[i] * bl[i]; d1 = d1 + bj[i + 1] * bl[i + 1];
+                d2 = d2 + bj[i + 2] * bl[i + 2]; d3 = d3 + bj[i + 3] * bl[i + 3];
+            }
+            for (i = m4; i < m; i++) d0 = d0 + bj[i] * bl[i];
+            double f = 2.0 * (v0 * R[j * nc + l] + ((d0 + d1) + (d2 + d3))) / vtv;
+            R[j * nc + l] = R[j * nc + l] - f * v0;
+            for (i = 0; i < m; i++) bl[i] = bl[i] - f * bj[i];
+        }
+        R[j * nc + j] = alpha;
+    }
+}
+#define OE_N(ORD, FREE) \
+static void oe_##ORD##_##FREE(long N, const double *par, const double *w, const double *pv, double *R) { \
+    enum { NC = 3 + (FREE ? ORD : 0) }; \
+    const double *P1 = par, *zoh0 = P1 + ORD * ORD, *zoh1 = zoh0 + ORD, *g = zoh1 + ORD; \
+    double xz[ORD], xi[ORD], B[NC * OE_BLOCK]; \
+    for (int i = 0; i < ORD; i++) { xz[i] = 0.0; xi[i] = 0.0; } \
+    for (int i = 0; i < NC * NC; i++) R[i] = 0.0; \
+    long m = 0; \
+    for (long k = 0; k < N; k++) { \
+        double w1 = k >= 1 ? w[k - 1] : 0.0, w2 = k >= 2 ? w[k - 2] : 0.0, nz[ORD], ni[ORD]; \
+        for (int i = 0; i < ORD; i++) { \
+            double tz = P1[i * ORD] * xz[0], ti = P1[i * ORD] * xi[0]; \
+            for (int j = 1; j < ORD; j++) { tz = tz + P1[i * ORD + j] * xz[j]; ti = ti + P1[i * ORD + j] * xi[j]; } \
+            nz[i] = tz + (zoh0[i] * w1 + zoh1[i] * w2); \
+            ni[i] = k == 0 ? ti + g[i] : ti + 0.0; \
+        } \
+        for (int i = 0; i < ORD; i++) { xz[i] = nz[i]; xi[i] = ni[i]; } \
+        B[m] = xz[0]; \
+        B[OE_BLOCK + m] = 1.0; \
+        if (FREE) for (int i = 0; i < ORD; i++) B[(2 + i) * OE_BLOCK + m] = xi[i]; \
+        B[(NC - 1) * OE_BLOCK + m] = pv[k]; \
+        if (++m == OE_BLOCK) { oe_reduce(NC, R, B, m); m = 0; } \
+    } \
+    if (m) oe_reduce(NC, R, B, m); \
+}
+OE_N(1, 0)
+OE_N(1, 1)
+OE_N(2, 0)
+OE_N(2, 1)
+
+/* R of the output-error refit of an order 1 or 2 model (above); free: 0 or 1 */
+void hotrod_srivc_output_error(long order, long free, long n_samples, const double *par, const double *w,
+                               const double *pv, double *R) {
+    switch (2 * order + free) {
+    case 2: oe_1_0(n_samples, par, w, pv, R); break;
+    case 3: oe_1_1(n_samples, par, w, pv, R); break;
+    case 4: oe_2_0(n_samples, par, w, pv, R); break;
+    case 5: oe_2_1(n_samples, par, w, pv, R); break;
+    }
+}
 """ % {"states": NATIVE_SCAN_STATES}
 
-_SCAN: list = []   # [(scan, filter, normal equations) compiled functions, or None] once looked up (the first use in the process)
+# [(scan, filter, normal equations, output error) compiled functions, or None] once looked up (the first
+# use in the process)
+_SCAN: list = []
 
 
 def _load_scan():
-    """The compiled ``(hotrod_state_scan, hotrod_filter, hotrod_srivc_normal)``, or None (no compiler,
+    """The compiled ``(hotrod_state_scan, hotrod_filter, hotrod_srivc_normal, hotrod_srivc_output_error)``,
+    or None (no compiler,
     ``HOTROD_NO_NATIVE=1``, a failed compile)."""
     path = compiled.library("srivc_scan", _SCAN_SOURCE, _C_FLAGS)
     if path is None:
@@ -505,13 +586,15 @@ def _load_scan():
     try:
         library = ctypes.CDLL(str(path))
         scan, filt, normal = library.hotrod_state_scan, library.hotrod_filter, library.hotrod_srivc_normal
+        output_error = library.hotrod_srivc_output_error
     except (OSError, AttributeError):
         return None
     scan.argtypes = [ctypes.c_long] * 3 + [ctypes.c_void_p] * 3
     filt.argtypes = [ctypes.c_long] * 3 + [ctypes.c_void_p] * 5
     normal.argtypes = [ctypes.c_long] * 4 + [ctypes.c_void_p] * 4
-    scan.restype = filt.restype = normal.restype = None
-    return scan, filt, normal
+    output_error.argtypes = [ctypes.c_long] * 3 + [ctypes.c_void_p] * 4
+    scan.restype = filt.restype = normal.restype = output_error.restype = None
+    return scan, filt, normal, output_error
 
 
 def _native():
@@ -880,12 +963,47 @@ class _Workspace:
         return yf, self.expand(states[:n_in, 0]), states[-1] if self.free else None
 
 
+def _output_error_qr(ws: _Workspace, d: _Discrete, m: int):
+    r"""``(coef, mse)`` of the output-error refit without a load, from the compiled one-pass QR, or None
+    where it does not serve (no compiler, a load, an order above 2).
+
+    The columns of :func:`_output_error_linear` (the prefiltered delayed CV, the level and with
+    ``free`` the free response) and the PV, ``[A | y]``, are reduced block by block to the triangular
+    factor ``R`` of their QR factorisation without forming them (``hotrod_srivc_output_error``).  With
+    :math:`R = [[R_A, c], [0, \delta]]`, :math:`\min \lVert A x - y \rVert^2` is
+    :math:`\min \lVert R_A x - c \rVert^2 + \delta^2`: :func:`numpy.linalg.lstsq` on ``R_A`` (its
+    singular values are ``A``'s, so the cut-off ``eps max(N, k)`` that lstsq applies to ``A`` is
+    passed) gives the same solution, and the mean of the squared error is
+    :math:`(\lVert R_A x - c \rVert^2 + \delta^2) / N`.
+    """
+    funcs = _native()
+    order = d.g.size
+    if funcs is None or ws.starts or order not in (1, 2):
+        return None
+    nc = 3 + (order if ws.free else 0)
+    par = np.concatenate([d.Phi.ravel(), d.zoh0, d.zoh1, d.g])
+    R = np.empty((nc, nc))
+    w, pv = np.ascontiguousarray(ws.shifted(m)[0]), np.ascontiguousarray(ws.pv, dtype=float)
+    funcs[3](order, int(ws.free), w.size, par.ctypes.data, w.ctypes.data, pv.ctypes.data, R.ctypes.data)
+    if not np.all(np.isfinite(R)):
+        return None
+    k = nc - 1
+    coef = np.linalg.lstsq(R[:k, :k], R[:k, k], rcond=np.finfo(float).eps * max(w.size, k))[0]
+    rest = R[:k, :k] @ coef - R[:k, k]
+    return coef, float((rest @ rest + R[k, k] * R[k, k]) / w.size)
+
+
 def _output_error_linear(ws: _Workspace, poly, dead_time) -> tuple:
     """``(b0, load coefficients, level, initial-state coefficients, mse)``: for fixed poles and delay
     the simulated output is linear in b0, the load steps, the level and (``free``) the initial
-    state's free response, so least squares gives their output-error optimum."""
+    state's free response, so least squares gives their output-error optimum (:func:`_output_error_qr`
+    where it serves)."""
     m, phi = _split_delay(dead_time, ws.h)
     d, = ws.discrete([poly], phi)
+    fast = _output_error_qr(ws, d, m)
+    if fast is not None:
+        coef, mse = fast
+        return float(coef[0]), coef[1:1].copy(), float(coef[1]), coef[2:].copy(), mse
     w = ws.basis(m)
     states = _filter(d, w, impulse=ws.free, keep=1)
     inputs = ws.expand(states[:w.shape[0], 0])
