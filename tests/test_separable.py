@@ -86,3 +86,15 @@ def test_compressed_column_sparsity_equals_casadi_triplet():
     assert ours == reference
     assert ours.nnz() == key.size
 
+
+
+def test_pick_takes_the_entries_of_several_blocks_without_concatenating_them():
+    rng = np.random.default_rng(9)
+    sizes = [30, 500, 7, 0, 120]
+    values = [rng.normal(size=s) for s in sizes]
+    positions = rng.choice(sum(sizes), 400, replace=False)
+    blocks = [ca.MX.sym(f"b{i}", s) for i, s in enumerate(sizes)]
+    picked = ca.Function("picked", blocks, [separable._pick(blocks, positions)])
+    got = np.array(picked(*values)).ravel()
+    # truth: numpy's indexing of the concatenated values; entries are copied, so exactly equal
+    np.testing.assert_array_equal(got, np.concatenate(values)[positions])

@@ -220,6 +220,27 @@ def _compressed_column(n_rows: int, n_cols: int, rows: np.ndarray, cols: np.ndar
     return ca.Sparsity(int(n_rows), int(n_cols), _ints(colind), _ints(rows))
 
 
+def _pick(blocks: list, positions: np.ndarray) -> ca.MX:
+    """The entries ``positions`` of the blocks' nonzeros one after the other (dense MX column vectors),
+    without concatenating the blocks: gathered from the largest block, the others' entries then
+    assigned in place.  A concatenation is a copy of every block in the function's working memory
+    (CasADi gives each node its own): for the residuals' Jacobian of the covariance, seven numbers
+    per sample, a fifth of that function's memory."""
+    if positions.size == 0:
+        return ca.MX(0, 1)
+    sizes = np.array([int(b.numel()) for b in blocks], np.int64)
+    starts = np.concatenate([[0], np.cumsum(sizes)])
+    owner = np.searchsorted(starts, positions, side="right") - 1
+    local = positions - starts[owner]
+    big = int(np.argmax(sizes))
+    out = blocks[big][_ints(np.where(owner == big, local, 0))]
+    for e, block in enumerate(blocks):
+        chosen = np.flatnonzero(owner == e)
+        if e != big and chosen.size:
+            out[_ints(chosen)] = block[_ints(local[chosen])]
+    return out
+
+
 #: Most layers of gathers :func:`_sum_duplicates` adds before it leaves the remaining contributions to a
 #: constant summing matrix (each layer costs one index per distinct entry; a contribution to the matrix
 #: about four words).
@@ -384,7 +405,7 @@ class SeparableNLP:
         order = np.lexsort((rows, cols))  # compressed-column order of the nonzeros
         sp = _compressed_column(n_rows, self.n_var, rows[order], cols[order])
         del rows, cols
-        nonzeros = ca.vertcat(*blocks)[_ints(positions[order])]
+        nonzeros = _pick(blocks, positions[order])
         return ca.vertcat(*values), ca.MX(sp, nonzeros)
 
     def _hessian(self, lam_f, lam_g):
