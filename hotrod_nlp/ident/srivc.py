@@ -65,10 +65,10 @@ prefilter of the CV, of the PV and of the free response and the instrument's fil
 regression's products (:func:`_normal_equations`), and another reduces the output-error refit to
 the triangular factor of its least-squares problem, block by block (:func:`_output_error_qr`).  A
 run with a load (the one-pass kernels have no load regressors) runs its filters in C
-(:func:`_filter`) and assembles its regressions in numpy.  Without a compiler or with ``HOTROD_NO_NATIVE=1`` the
-filters are numpy drives run every sample at once by a doubling scan (:func:`_doubling_scan`): the
-same numbers to round-off (``tests/test_srivc.py``; the Hot Rod's start moves by 1e-10 relative
-between the two).  The matrix exponentials of one iteration are one
+(:func:`_filter`) and assembles its regressions in numpy.  Without a compiler or with
+``HOTROD_NO_NATIVE=1`` the filters are numpy drives run every sample at once by a doubling scan
+(:func:`_doubling_scan`): the same numbers to round-off (``tests/test_srivc.py``; the Hot Rod's
+start moves by 2e-10 relative between the two).  The matrix exponentials of one iteration are one
 batched evaluation.  The module imports numpy only (``scipy.signal`` alone costs about 1 s of CPU
 to import, more than the rest of ``hotrod fit``).
 
@@ -733,7 +733,7 @@ def _filter(d: _Discrete, w: np.ndarray, y: np.ndarray | None = None, impulse: b
     rows = n_w + (y is not None) + bool(impulse)
     v = np.zeros((rows, _FILTER_PAD + n_samples))
     gains = np.zeros((rows, 3, n))
-    lags = np.zeros((rows, 3), dtype=np.int64)
+    lags = np.zeros((rows, 3), dtype=np.dtype(ctypes.c_long))
     v[:n_w, _FILTER_PAD:] = w
     gains[:n_w, 0], gains[:n_w, 1] = d.zoh0, d.zoh1
     if start is not None:
