@@ -90,10 +90,10 @@ def clear_simulators() -> None:
     _SIMULATORS.clear()
 
 
-def _simulator(model: Model, n: int, substeps: int):
-    """The ZOH interval map of ``model`` accumulated over ``n - 1`` intervals, its steady-state
-    Newton system and its output map; cached per (model, n, substeps).  Costs no NLP build."""
-    key = (model, n, substeps)
+def _step_functions(model: Model, substeps: int):
+    """``(F, newton, y)``: the ZOH interval map, the steady-state Newton system and the output map of
+    ``model``; cached per (model, substeps), so records of other lengths reuse them."""
+    key = (model, substeps)
     if key not in _SIMULATORS:
         nx, npar = len(model.states), len(model.parameters)
         x, p = ca.SX.sym("x", nx), ca.SX.sym("p", npar)
@@ -109,6 +109,16 @@ def _simulator(model: Model, n: int, substeps: int):
             r = ca.vertcat(r[:-1] - r[-1], x[-1] - level)
         newton = ca.Function("newton", [x, u0, p, level], [r, ca.jacobian(r, x)])
         y = ca.Function("y", [x, p], [model.y(ca.vertsplit(x), pd)])
+        _SIMULATORS[key] = (F, newton, y)
+    return _SIMULATORS[key]
+
+
+def _simulator(model: Model, n: int, substeps: int):
+    """The ZOH interval map of ``model`` accumulated over ``n - 1`` intervals, its steady-state
+    Newton system and its output map; cached per (model, n, substeps).  Costs no NLP build."""
+    key = (model, n, substeps)
+    if key not in _SIMULATORS:
+        F, newton, y = _step_functions(model, substeps)
         _SIMULATORS[key] = (F.mapaccum("sim", n - 1), newton, y.map(n))
     return _SIMULATORS[key]
 
