@@ -33,7 +33,8 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
-__all__ = ["Element", "Kernel", "SeparableNLP", "release_free_memory", "RELEASE_MIN_VARIABLES", "MAX_SUM_LAYERS"]
+__all__ = ["Element", "Kernel", "SeparableNLP", "release_free_memory", "RELEASE_MIN_VARIABLES", "MAX_SUM_LAYERS",
+           "LAYER_MIN_SHARE"]
 
 
 @dataclass
@@ -242,23 +243,30 @@ def _pick(blocks: list, positions: np.ndarray) -> ca.MX:
 
 
 #: Most layers of gathers :func:`_sum_duplicates` adds before it leaves the remaining contributions to a
-#: constant summing matrix (each layer costs one index per distinct entry; a contribution to the matrix
-#: about four words).
+#: constant summing matrix.
 MAX_SUM_LAYERS = 8
+
+
+#: A layer past the first is added only while it reaches at least this share of the entries: the
+#: parameters' entries (a few, one contribution per instance) go through the summing matrix instead
+#: of a layer each.
+LAYER_MIN_SHARE = 1 / 8
 
 
 def _sum_duplicates(blocks: list, target: np.ndarray, position: np.ndarray, n_target: int) -> ca.MX:
     r"""The vector :math:`t` of ``n_target`` entries with :math:`t_u = \sum_{c:\ target_c = u} s_{position_c}`,
     every entry's contributions added in increasing ``position``, :math:`s` the nonzeros of ``blocks``
-    one after the other (MX column vectors).
+    one after the other (dense MX column vectors).
 
     Equivalent to the sparse product :math:`S s` with :math:`S_{u,p} = 1` at each contribution (the
-    former summing matrix over every block entry, four words each), built instead as a few
-    *layers*: layer :math:`\ell` gathers each entry's :math:`\ell`-th contribution (a zero where it
-    has none), so an entry touched by two or three element instances -- a state's -- costs one index
-    per layer; the contributions past the last layer (the parameters', one per instance) go through
-    a summing matrix over those alone, accumulated onto the layers (``mac``).  The additions are
-    made in the same order as by the product, so the sums are the same to the last bit.
+    former summing matrix over every block entry, four words each, and a concatenation of every
+    block in the function's working memory), built instead as *layers*: layer 0 is every entry's
+    first contribution (:func:`_pick`, no concatenation), layer :math:`\ell` adds the
+    :math:`\ell`-th contribution of the entries that have one, in place -- an entry touched by two
+    or three element instances, a state's, costs a word or two per layer.  The contributions past
+    the last layer (the parameters', one per instance) go through a summing matrix over those alone,
+    accumulated onto the layers (``mac``, column by column).  The additions are made in the same
+    order as by the product, so the sums are the same to the last bit.
     """
     if n_target == 0:
         return ca.MX(0, 1)
@@ -269,27 +277,21 @@ def _sum_duplicates(blocks: list, target: np.ndarray, position: np.ndarray, n_ta
     first = np.zeros(n_target + 1, np.int64)
     np.cumsum(counts, out=first[1:])
     rank = np.arange(target.size) - first[target]   # the contribution's place among its entry's
-    # L layers cost L * n_target indices, plus about 4 words per contribution left over
-    layers = int(np.argmin([L * n_target + 4 * (target.size - np.minimum(counts, L).sum())
-                            for L in range(1, MAX_SUM_LAYERS + 1)])) + 1
-    zero = sum(int(b.numel()) for b in blocks)   # the position of the zero appended to s
-    padded = ca.vertcat(*blocks, ca.MX.zeros(1))
-    total = None
-    for layer in range(layers):
-        index = np.full(n_target, zero, np.int64)
-        pick = rank == layer
-        index[target[pick]] = position[pick]
-        gathered = padded[_ints(index)]
-        total = gathered if total is None else total + gathered
-    rest = rank >= layers
+    total = _pick(blocks, position[first[:-1]])      # every entry has a first contribution
+    layer = 1
+    while layer < MAX_SUM_LAYERS and np.count_nonzero(counts > layer) >= LAYER_MIN_SHARE * n_target:
+        chosen = rank == layer
+        entries = _ints(target[chosen])
+        total[entries] = total[entries] + _pick(blocks, position[chosen])
+        layer += 1
+    rest = rank >= layer
     if np.any(rest):
-        # one column per left-over contribution (in position order within each entry: target-major
-        # order is column order here, and mac adds column by column)
+        # one column per left-over contribution, in position order (mac adds column by column)
         r_target, r_position = target[rest], position[rest]
         by_position = np.argsort(r_position, kind="stable")
         r_target, r_position = r_target[by_position], r_position[by_position]
         summing = ca.DM(_compressed_column(n_target, r_target.size, r_target, np.arange(r_target.size)), 1.0)
-        total = ca.mac(summing, padded[_ints(r_position)], total)
+        total = ca.mac(summing, _pick(blocks, r_position), total)
     return total
 
 
