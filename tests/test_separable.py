@@ -90,11 +90,15 @@ def test_compressed_column_sparsity_equals_casadi_triplet():
 
 def test_pick_takes_the_entries_of_several_blocks_without_concatenating_them():
     rng = np.random.default_rng(9)
-    sizes = [30, 500, 7, 0, 120]
-    values = [rng.normal(size=s) for s in sizes]
+    # a row (an element with one output), a column, matrices (mapped kernels' outputs), an empty one
+    shapes = [(1, 30), (500, 1), (7, 1), (0, 3), (8, 15)]
+    values = [rng.normal(size=shape) for shape in shapes]
+    sizes = [r * c for r, c in shapes]
     positions = rng.choice(sum(sizes), 400, replace=False)
-    blocks = [ca.MX.sym(f"b{i}", s) for i, s in enumerate(sizes)]
+    blocks = [ca.MX.sym(f"b{i}", *shape) for i, shape in enumerate(shapes)]
     picked = ca.Function("picked", blocks, [separable._pick(blocks, positions)])
     got = np.array(picked(*values)).ravel()
-    # truth: numpy's indexing of the concatenated values; entries are copied, so exactly equal
-    np.testing.assert_array_equal(got, np.concatenate(values)[positions])
+    # truth: numpy's indexing of the blocks' entries, each block read column-major, concatenated;
+    # entries are copied, so exactly equal
+    flat = np.concatenate([v.ravel(order="F") for v in values])
+    np.testing.assert_array_equal(got, flat[positions])

@@ -221,8 +221,15 @@ def _compressed_column(n_rows: int, n_cols: int, rows: np.ndarray, cols: np.ndar
     return ca.Sparsity(int(n_rows), int(n_cols), _ints(colind), _ints(rows))
 
 
+def _take(block: ca.MX, index: np.ndarray) -> ca.MX:
+    """``block``'s entries ``index`` (column-major) as a column (indexing a row vector gives a row)."""
+    taken = block[_ints(index)]
+    return taken if taken.size2() == 1 else taken.T
+
+
 def _pick(blocks: list, positions: np.ndarray) -> ca.MX:
-    """The entries ``positions`` of the blocks' nonzeros one after the other (dense MX column vectors),
+    """The entries ``positions`` of the blocks' entries one after the other (dense MX matrices, each
+    read column-major),
     without concatenating the blocks: gathered from the largest block, the others' entries then
     assigned in place.  A concatenation is a copy of every block in the function's working memory
     (CasADi gives each node its own): for the residuals' Jacobian of the covariance, seven numbers
@@ -234,11 +241,11 @@ def _pick(blocks: list, positions: np.ndarray) -> ca.MX:
     owner = np.searchsorted(starts, positions, side="right") - 1
     local = positions - starts[owner]
     big = int(np.argmax(sizes))
-    out = blocks[big][_ints(np.where(owner == big, local, 0))]
+    out = _take(blocks[big], np.where(owner == big, local, 0))
     for e, block in enumerate(blocks):
         chosen = np.flatnonzero(owner == e)
         if e != big and chosen.size:
-            out[_ints(chosen)] = block[_ints(local[chosen])]
+            out[_ints(chosen)] = _take(block, local[chosen])
     return out
 
 
@@ -255,8 +262,8 @@ LAYER_MIN_SHARE = 1 / 8
 
 def _sum_duplicates(blocks: list, target: np.ndarray, position: np.ndarray, n_target: int) -> ca.MX:
     r"""The vector :math:`t` of ``n_target`` entries with :math:`t_u = \sum_{c:\ target_c = u} s_{position_c}`,
-    every entry's contributions added in increasing ``position``, :math:`s` the nonzeros of ``blocks``
-    one after the other (dense MX column vectors).
+    every entry's contributions added in increasing ``position``, :math:`s` the entries of ``blocks``
+    one after the other (dense MX matrices, each read column-major).
 
     Equivalent to the sparse product :math:`S s` with :math:`S_{u,p} = 1` at each contribution (the
     former summing matrix over every block entry, four words each, and a concatenation of every
@@ -393,7 +400,9 @@ class SeparableNLP:
             m, nz, k = e.size_out, e.size_var, e.instances
             z, d = self._inputs(e)
             values.append(ca.vec(self._kernel(e, "value").map(k)(z, d)))
-            blocks.append(ca.vec(self._kernel(e, "jacobian").map(k)(z, d)))  # (m, nz*k), column-major
+            # (m, nz*k), read column-major by linear indices: no vec() of it, whose column shape would
+            # be another dense sparsity pattern (CasADi stores a row index per entry of each shape)
+            blocks.append(self._kernel(e, "jacobian").map(k)(z, d))
             # entry (instance i, local variable c, output r) sits at (i*nz + c)*m + r of that vec
             i, c, r = np.meshgrid(np.arange(k), np.arange(nz), np.arange(m), indexing="ij")
             rows.append((row0 + i * m + r).ravel())
@@ -424,7 +433,7 @@ class SeparableNLP:
                     lam = ca.reshape(lam_g[lam_row: lam_row + m * k], m, k)
                     lam_row += m * k
                 z, d = self._inputs(e)
-                blocks.append(ca.vec(hess_fn.map(k)(z, d, lam)))  # (nz, nz*k), column-major
+                blocks.append(hess_fn.map(k)(z, d, lam))  # (nz, nz*k), read column-major (as the Jacobian's)
                 # entry (instance i, a, b) sits at (i*nz + b)*nz + a of that vec
                 i, a, b = np.meshgrid(np.arange(k), np.arange(nz), np.arange(nz), indexing="ij")
                 ga, gb = e.var_index[i, a].ravel(), e.var_index[i, b].ravel()
