@@ -15,17 +15,20 @@ by the constrained QP.
 
 from __future__ import annotations
 
+import ctypes
 from dataclasses import dataclass
 
 import numpy as np
 
+from hotrod_nlp import compiled
 from hotrod_nlp.errors import FitError, OptionError
 from hotrod_nlp.ident.arx import (MIN_REGRESSION_ROWS, REPEATED_POLE_SPLIT, REPEATED_RATE_RTOL, ArxData, ArxResult,
                                   fit_arx_constrained_data, fit_arx_data, whole_samples)
 from hotrod_nlp.io import require_excitation
 
 __all__ = ["ArxCandidate", "ArxSearch", "search_arx", "search_arx_checked", "detect_gain_sign", "step_features",
-           "default_search_ranges", "CONSTRAINED_SEARCH_COUNT", "NO_STEP_GRID", "POINTS_ACROSS_RISE"]
+           "default_search_ranges", "native_available", "CONSTRAINED_SEARCH_COUNT", "NO_STEP_GRID",
+           "POINTS_ACROSS_RISE"]
 
 #: Candidates (smallest worksheet ISE) refitted by the QP when no least-squares fit is physical.
 CONSTRAINED_SEARCH_COUNT = 8
@@ -41,6 +44,145 @@ _RESPONSE_BANDS = 2.0
 _RISE_FROM, _RISE_TO = 0.1, 0.9
 # _batch_lstsq: a diagonal of R below this fraction of the largest makes the regression rank deficient.
 _RANK_RTOL = 1e-10
+# the C kernels' compiler flags: optimised, but IEEE-exact (no reassociation, no fused multiply-add),
+# so that each kernel performs the numpy path's double operations in the same order (bit for bit)
+_C_FLAGS = ("-O2", "-fPIC", "-shared", "-fno-fast-math", "-ffp-contract=off")
+# the C kernels of the search's three Python-level loops and its design matrices (_load_native).  Each
+# performs the operations of the numpy path it replaces, in its order; the sums over samples stay numpy's
+# (np.sum over the same array), as numpy's summation order is its own.
+_C_SOURCE = r"""
+#include <math.h>
+
+/* The augmented, column-scaled design [Phi / scale | y] of one T (b candidates, rows regression rows,
+   C order (b, rows, 6)) and the column scales (b, 5): _grid_regressions' numpy path, entry for entry. */
+void hotrod_arx_design(long n, long b, long rows, long T, const long *d, const long *npts,
+                       const double *cv, const double *pv, double *M, double *scale) {
+    for (long i = 0; i < b; ++i) {
+        double *Mi = M + i * rows * 6, *s = scale + i * 5;
+        for (long c = 0; c < 5; ++c) s[c] = 0.0;
+        for (long j = 0; j < rows; ++j) {
+            double v = (j + 2 < npts[i]) ? 1.0 : 0.0;          /* the valid mask as a double */
+            long k0 = j * T + d[i], k1 = k0 + T, k2 = k1 + T;
+            if (k0 > n - 1) k0 = n - 1;
+            if (k1 > n - 1) k1 = n - 1;
+            if (k2 > n - 1) k2 = n - 1;
+            double *r = Mi + j * 6;
+            r[0] = pv[k1] * v; r[1] = pv[k0] * v;
+            r[2] = cv[(j + 1) * T] * v; r[3] = cv[j * T] * v; r[4] = 1.0 * v;
+            r[5] = pv[k2] * v;
+            for (long c = 0; c < 5; ++c) {                       /* np.max(np.abs(.)), NaN kept */
+                double a = fabs(r[c]);
+                if (isnan(a) || (!isnan(s[c]) && a > s[c])) s[c] = a;
+            }
+        }
+        for (long c = 0; c < 5; ++c) if (s[c] == 0.0) s[c] = 1.0;
+        for (long j = 0; j < rows; ++j)
+            for (long c = 0; c < 5; ++c) Mi[j * 6 + c] = Mi[j * 6 + c] / s[c];
+    }
+}
+
+/* The squared free-run errors (K, b) of b candidates (zero from each one's own length m on):
+   _grid_free_run_ise's recursion est[k] = a1 est[k-1] + a2 est[k-2] + ((b1 CV[k-1] + b2 CV[k-2]) + c). */
+void hotrod_arx_free_run(long n, long b, long K, const long *T, const long *d, const long *m,
+                         const double *theta, const double *cv, const double *pv, double *sq) {
+    for (long i = 0; i < b; ++i) {
+        const double a1 = theta[5 * i], a2 = theta[5 * i + 1], b1 = theta[5 * i + 2];
+        const double b2 = theta[5 * i + 3], c = theta[5 * i + 4];
+        const long t = T[i], mi = m[i] < K ? m[i] : K;
+        double e0 = pv[d[i]], e1 = pv[t + d[i]];                 /* est starts as PV */
+        for (long k = 0; k < mi && k < 2; ++k) sq[k * b + i] = 0.0;
+        for (long k = 2; k < mi; ++k) {
+            double drive = b1 * cv[(k - 1) * t] + b2 * cv[(k - 2) * t];
+            drive = drive + c;
+            double e2 = a1 * e1;
+            e2 = e2 + a2 * e0;
+            e2 = e2 + drive;
+            double err = pv[k * t + d[i]] - e2;
+            sq[k * b + i] = err * err;
+            e0 = e1; e1 = e2;
+        }
+        for (long k = mi; k < K; ++k) sq[k * b + i] = 0.0;
+    }
+}
+
+/* The delay-free responses Z (n, P) of P candidates, two first-order modes each (j and P + j):
+   _grid_mse_1s' recursion x = p x + (g0 du[i] + g1 du[i-1]), or + g01 du[i] while du is constant. */
+void hotrod_arx_modes(long n, long P, const double *p, const double *g0, const double *g1,
+                      const double *g01, const double *du, double *Z) {
+    for (long j = 0; j < P; ++j) {
+        double x = 0.0, y = 0.0, prev = 0.0;
+        const long q = P + j;
+        Z[j] = 0.0;
+        for (long i = 0; i < n - 1; ++i) {
+            const double cur = du[i];
+            x = x * p[j]; y = y * p[q];
+            if (cur == prev) {
+                if (cur != 0.0) { x = x + g01[j] * cur; y = y + g01[q] * cur; }
+            } else {
+                x = x + (g0[j] * cur + g1[j] * prev);
+                y = y + (g0[q] * cur + g1[q] * prev);
+            }
+            Z[(i + 1) * P + j] = x + y;
+            prev = cur;
+        }
+    }
+}
+
+/* The squared errors (n, ncols) of the candidates cols whose output is shifted by `shift` samples:
+   e = pv - (base + Z[k - shift]) (base alone before the shift). */
+void hotrod_arx_shift_error(long n, long P, long ncols, long shift, const long *cols, const double *base,
+                            const double *Z, const double *pv, double *sq) {
+    for (long q = 0; q < ncols; ++q) {
+        const long j = cols[q];
+        const double b0 = base[q];
+        for (long k = 0; k < n; ++k) {
+            double model = b0;
+            if (k >= shift) model = model + Z[(k - shift) * P + j];
+            double e = pv[k] - model;
+            sq[k * ncols + q] = e * e;
+        }
+    }
+}
+"""
+# [(design, free run, modes, shift error) compiled functions, or None] once looked up (first use)
+_NATIVE: list = []
+# the C type of the kernels' index arrays (C long)
+_LONG = np.dtype(ctypes.c_long)
+
+
+def _load_native():
+    """The compiled ``(design, free run, modes, shift error)`` kernels of :data:`_C_SOURCE`, or None (no
+    compiler, ``HOTROD_NO_NATIVE=1``, a failed compile: the numpy paths run, with the same results)."""
+    path = compiled.library("arx_search", _C_SOURCE, _C_FLAGS)
+    if path is None:
+        return None
+    try:
+        library = ctypes.CDLL(str(path))
+        funcs = (library.hotrod_arx_design, library.hotrod_arx_free_run, library.hotrod_arx_modes,
+                 library.hotrod_arx_shift_error)
+    except (OSError, AttributeError):
+        return None
+    for func, longs, pointers in zip(funcs, (4, 3, 2, 4), (6, 7, 6, 5)):
+        func.argtypes = [ctypes.c_long] * longs + [ctypes.c_void_p] * pointers
+        func.restype = None
+    return funcs
+
+
+def _native():
+    """The compiled kernels (looked up once per process), or None."""
+    if not _NATIVE:
+        _NATIVE.append(_load_native())
+    return _NATIVE[0]
+
+
+def native_available() -> bool:
+    """Whether the search runs its compiled C kernels in this process (else the numpy paths, same results)."""
+    return _native() is not None
+
+
+def _ptr(a) -> int:
+    """The data address of a C-contiguous array, for the kernels."""
+    return a.ctypes.data
 
 
 def step_features(log) -> dict | None:
@@ -180,16 +322,44 @@ class ArxSearch:
         return b.summary() + "\n" + "\n".join(lines)
 
 
-def _batch_lstsq(Phi, y):
-    r"""Least squares for a stack of problems (zero rows pad the shorter ones).
+def _design(cv, pv, T: int, ds, npts) -> tuple:
+    r"""``(M, scale)``: the augmented design :math:`[\Phi / s\,|\,y]` of the regressions of one ``T``
+    (one per shift in ``ds``, zero rows padding the shorter ones) and its column scales :math:`s`
+    (each column's largest magnitude, 1 for a zero column), shape ``(len(ds), 1, 5)``.
 
-    QR of the augmented matrix :math:`[\Phi\,|\,y]` (``mode="r"``: Q is never
-    formed): its R is :math:`[[R, Q^T y], [0, r]]`, so :math:`R\theta = Q^T y`
-    is solved with the triangle alone.  Columns are scaled to unit maximum first.
+    Row :math:`j` of shift :math:`d` is :math:`[y_{j+1}, y_j, u_{j+1}, u_j, 1 \,|\, y_{j+2}]` with
+    :math:`y_k = PV[kT + d]`, :math:`u_k = CV[kT]` (docs/arx.md).  From the compiled kernel when there is
+    one (the same entries, without the numpy path's intermediate stacks), else numpy.
     """
+    n, rows = pv.size, int(npts.max()) - 2
+    funcs = _native()
+    if funcs is not None:
+        M, scale = np.empty((ds.size, rows, 6)), np.empty((ds.size, 1, 5))
+        d, m = np.ascontiguousarray(ds, dtype=_LONG), np.ascontiguousarray(npts, dtype=_LONG)
+        funcs[0](n, ds.size, rows, int(T), _ptr(d), _ptr(m), _ptr(cv), _ptr(pv), _ptr(M), _ptr(scale))
+        return M, scale
+    k = np.arange(rows + 2)
+    PV = pv[np.minimum(k[None, :] * T + ds[:, None], n - 1)]
+    CV = cv[k * T]
+    valid = (np.arange(rows)[None, :] + 2) < npts[:, None]
+    Phi = np.empty((ds.size, rows, 5))
+    Phi[:, :, 0], Phi[:, :, 1] = PV[:, 1:-1], PV[:, :-2]
+    Phi[:, :, 2], Phi[:, :, 3], Phi[:, :, 4] = CV[1:-1], CV[:-2], 1.0
+    Phi *= valid[:, :, None]
     scale = np.max(np.abs(Phi), axis=1, keepdims=True)
     scale[scale == 0] = 1.0
-    R = np.linalg.qr(np.concatenate([Phi / scale, y[..., None]], axis=2), mode="r")
+    return np.concatenate([Phi / scale, (PV[:, 2:] * valid)[..., None]], axis=2), scale
+
+
+def _batch_lstsq(M, scale):
+    r"""Least squares for a stack of problems (zero rows pad the shorter ones), from their augmented,
+    column-scaled designs ``M`` :math:`= [\Phi / s\,|\,y]` and scales ``s`` (:func:`_design`).
+
+    QR of the augmented matrix (``mode="r"``: Q is never formed): its R is
+    :math:`[[R, Q^T y], [0, r]]`, so :math:`R\theta = Q^T y` is solved with the triangle alone.
+    Columns are scaled to unit maximum first, and the solution scaled back.
+    """
+    R = np.linalg.qr(M, mode="r")
     Rt, qty = R[:, :5, :5], R[:, :5, 5]
     diag = np.abs(np.diagonal(Rt, axis1=1, axis2=2))
     ok = np.all(diag > _RANK_RTOL * np.max(diag, axis=1, keepdims=True), axis=1)
@@ -218,15 +388,7 @@ def _grid_regressions(cv, pv, T_values, d_values):
         if ds.size == 0:
             continue
         npts = (n - 1 - ds) // T + 1
-        k = np.arange(npts.max())
-        PV = pv[np.minimum(k[None, :] * T + ds[:, None], n - 1)]
-        CV = cv[k * T]
-        valid = (np.arange(k.size - 2)[None, :] + 2) < npts[:, None]
-        Phi = np.empty((ds.size, k.size - 2, 5))
-        Phi[:, :, 0], Phi[:, :, 1] = PV[:, 1:-1], PV[:, :-2]
-        Phi[:, :, 2], Phi[:, :, 3], Phi[:, :, 4] = CV[1:-1], CV[:-2], 1.0
-        Phi *= valid[:, :, None]
-        theta, ok = _batch_lstsq(Phi, PV[:, 2:] * valid)
+        theta, ok = _batch_lstsq(*_design(cv, pv, T, ds, npts))
         thetas.append(theta)
         oks.append(ok)
         Ts.append(np.full(ds.size, T))
@@ -253,25 +415,40 @@ def _grid_free_run_ise(cv, pv, theta, Ts, ds, npts):
         longest = npts[order[start]]
         stop = start + int(np.searchsorted(-npts[order[start:]], -(longest // 2), side="right"))
         idx = order[start:stop]
-        T, d, m, th = Ts[idx], ds[idx], npts[idx], theta[idx]
-        k = np.arange(int(longest))[:, None]            # (points, candidates)
-        CV = cv[np.minimum(k * T[None, :], n - 1)]
-        PV = pv[np.minimum(k * T[None, :] + d[None, :], n - 1)]
-        a1, a2, b1, b2, c = th.T
-        drive = b1 * CV[1:-1] + b2 * CV[:-2] + c
-        est = PV.copy()
-        tmp = np.empty(idx.size)
-        with np.errstate(over="ignore", invalid="ignore"):
-            for j in range(int(longest) - 2):
-                row = est[j + 2]
-                np.multiply(a1, est[j + 1], out=row)
-                np.multiply(a2, est[j], out=tmp)
-                row += tmp
-                row += drive[j]
-            err = np.where(k < m[None, :], PV - est, 0.0)
-            ise[idx] = np.sum(err * err, axis=0) / m
+        sq = _free_run_squares(cv, pv, theta[idx], Ts[idx], ds[idx], npts[idx], int(longest))
+        ise[idx] = np.sum(sq, axis=0) / npts[idx]
         start = stop
     return ise
+
+
+def _free_run_squares(cv, pv, theta, T, d, m, longest: int):
+    """The squared free-run errors ``(longest, candidates)`` of a band of candidates, zero from each
+    one's own length ``m`` on (:func:`_grid_free_run_ise`): compiled, or one numpy recursion vectorised
+    over the band (the same double operations in the same order)."""
+    n = pv.size
+    funcs = _native()
+    if funcs is not None:
+        sq = np.empty((longest, T.size))
+        th = np.ascontiguousarray(theta, dtype=float)
+        T, d, m = (np.ascontiguousarray(a, dtype=_LONG) for a in (T, d, m))
+        funcs[1](n, T.size, longest, _ptr(T), _ptr(d), _ptr(m), _ptr(th), _ptr(cv), _ptr(pv), _ptr(sq))
+        return sq
+    k = np.arange(longest)[:, None]                     # (points, candidates)
+    CV = cv[np.minimum(k * T[None, :], n - 1)]
+    PV = pv[np.minimum(k * T[None, :] + d[None, :], n - 1)]
+    a1, a2, b1, b2, c = theta.T
+    drive = b1 * CV[1:-1] + b2 * CV[:-2] + c
+    est = PV.copy()
+    tmp = np.empty(T.size)
+    with np.errstate(over="ignore", invalid="ignore"):
+        for j in range(longest - 2):
+            row = est[j + 2]
+            np.multiply(a1, est[j + 1], out=row)
+            np.multiply(a2, est[j], out=tmp)
+            row += tmp
+            row += drive[j]
+        err = np.where(k < m[None, :], PV - est, 0.0)
+        return err * err
 
 
 def _grid_mse_1s(cv, pv, gain, tau1, tau2, dead, ambient, h):
@@ -292,9 +469,40 @@ def _grid_mse_1s(cv, pv, gain, tau1, tau2, dead, ambient, h):
     pf = p ** (1 - np.concatenate([phi, phi]))
     g0, g1 = K * (1 - pf), K * (pf - p)           # weights of u[k-m] and u[k-m-1] in x[k+1]
     du = cv - cv[0]
+    Z = _mode_responses(du, p, g0, g1, P)
+    base = ambient + gain * cv[0]
+    sse = np.empty(P)
+    funcs = _native()
+    for shift in np.unique(m):
+        cols = np.flatnonzero(m == shift)
+        if funcs is not None:
+            e2 = np.empty((n, cols.size))
+            idx, b = np.ascontiguousarray(cols, dtype=_LONG), np.ascontiguousarray(base[cols])
+            funcs[3](n, P, cols.size, int(shift), _ptr(idx), _ptr(b), _ptr(Z), _ptr(pv), _ptr(e2))
+        else:
+            model = np.broadcast_to(base[cols], (n, cols.size)).copy()
+            if shift < n:
+                model[shift:] += Z[: n - shift, cols]
+            e = pv[:, None] - model
+            e2 = e * e
+        sse[cols] = np.sum(e2, axis=0)
+    return sse / n
+
+
+def _mode_responses(du, p, g0, g1, P: int):
+    """The delay-free responses ``Z`` ``(n, P)`` of :func:`_grid_mse_1s`' candidates (their two modes
+    ``j`` and ``P + j`` summed): compiled, or one numpy recursion vectorised over the modes (the same
+    double operations in the same order)."""
+    n = du.size
+    g01 = g0 + g1
+    funcs = _native()
+    if funcs is not None:
+        Z = np.empty((n, P))
+        p, g0, g1, g01 = (np.ascontiguousarray(a, dtype=float) for a in (p, g0, g1, g01))
+        funcs[2](n, P, _ptr(p), _ptr(g0), _ptr(g1), _ptr(g01), _ptr(du), _ptr(Z))
+        return Z
     x = np.zeros(2 * P)
     Z = np.zeros((n, P))                          # delay-free response, modes summed
-    g01 = g0 + g1
     steady = None                                 # (value, g01 * value) while du is constant
     prev = 0.0                                    # du before the record
     for i in range(n - 1):
@@ -310,16 +518,7 @@ def _grid_mse_1s(cv, pv, gain, tau1, tau2, dead, ambient, h):
             x += g0 * cur + g1 * prev
         np.add(x[:P], x[P:], out=Z[i + 1])
         prev = cur
-    base = ambient + gain * cv[0]
-    sse = np.empty(P)
-    for shift in np.unique(m):
-        cols = np.flatnonzero(m == shift)
-        model = np.broadcast_to(base[cols], (n, cols.size)).copy()
-        if shift < n:
-            model[shift:] += Z[: n - shift, cols]
-        e = pv[:, None] - model
-        sse[cols] = np.sum(e * e, axis=0)
-    return sse / n
+    return Z
 
 
 def search_arx(log, T_values=None, d_values=None, *, gain_sign: float | None = None) -> ArxSearch:
@@ -358,7 +557,7 @@ def search_arx(log, T_values=None, d_values=None, *, gain_sign: float | None = N
 def search_arx_checked(log, T_values=None, d_values=None, *, gain_sign: float | None = None) -> ArxSearch:
     """:func:`search_arx` on a log its caller has checked with ``require_excitation`` (the fit's start)."""
     T_values, d_values, rule = _search_grid(log, T_values, d_values)
-    cv, pv = np.asarray(log.cv, dtype=float), np.asarray(log.pv, dtype=float)
+    cv, pv = np.ascontiguousarray(log.cv, dtype=float), np.ascontiguousarray(log.pv, dtype=float)
     n, h = pv.size, float(log.sample_period)
     grid = _grid_regressions(cv, pv, T_values, d_values)
     if grid is None:
@@ -407,7 +606,7 @@ def detect_gain_sign(log, T_values=None, d_values=None) -> float:
         The grid (default :func:`default_search_ranges`), as for :func:`search_arx`.
     """
     T_values, d_values, _ = _search_grid(log, T_values, d_values)
-    cv, pv = np.asarray(log.cv, dtype=float), np.asarray(log.pv, dtype=float)
+    cv, pv = np.ascontiguousarray(log.cv, dtype=float), np.ascontiguousarray(log.pv, dtype=float)
     grid = _grid_regressions(cv, pv, T_values, d_values)
     if grid is None:
         return 1.0
