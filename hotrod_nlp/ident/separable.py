@@ -17,9 +17,18 @@ Lagrangian
            = \sum_e E_e^\top\, \nabla^2_{zz}(\lambda_e^\top r_e)\, E_e
 
 are the elements' small dense derivative blocks (differentiated once,
-symbolically, evaluated by ``map``) scattered into a global sparsity pattern
-that is known in advance, by constant sparse matrices.  The derivatives are
-exact; only their assembly differs, and it costs O(N) to build and evaluate.
+symbolically, evaluated by ``map``) gathered into a global sparsity pattern
+that is known in advance: the Jacobian's entries by one gather (:func:`_pick`),
+the Hessian's, where instances share an entry, by a few layers of gathers and
+a summing matrix over the parameters' contributions (:func:`_sum_duplicates`).
+The derivatives are exact; only their assembly differs, and it costs O(N) to
+build and evaluate.
+
+Memory at a million samples is set by what CasADi keeps per entry: an index
+per gathered entry, a row index per entry of every distinct dense shape of an
+intermediate (so no ``vec()`` copies of the blocks), and a working vector with
+a slot per node (so no concatenation of the blocks).  Index arrays reach
+CasADi as int64 buffers, never as Python lists (:func:`_ints`).
 This is the partially separable structure of Griewank & Toint, "On the
 unconstrained optimization of partially separable functions" (1982).
 """
@@ -167,7 +176,8 @@ def _derive_block(e: Element, gauss_newton: bool) -> ca.Function:
 
 
 #: Decision variables from which an NLP's build hands the C heap's free memory back to the system
-#: (:func:`release_free_memory`): about 6 000 samples at 16 per node; below it there is little to hand back.
+#: (:func:`release_free_memory`): about 8 000 samples at 16 per node for a two-state model; below it there
+#: is little to hand back.
 RELEASE_MIN_VARIABLES = 1_000
 
 
