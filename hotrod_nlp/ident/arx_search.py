@@ -44,6 +44,11 @@ _RESPONSE_BANDS = 2.0
 _RISE_FROM, _RISE_TO = 0.1, 0.9
 # _batch_lstsq: a diagonal of R below this fraction of the largest makes the regression rank deficient.
 _RANK_RTOL = 1e-10
+# _grid_regressions: the designs of one T are formed and factorised in chunks of shifts of at most
+# this many entries (2**20 doubles, 8 MB: one regression of 175 000 rows).  Measured at N = 86 400 on
+# the start's grid: 0.13-0.16 s as for the whole batch (8 x 86 400 x 6 doubles, 33 MB, and twice that
+# inside the QR), peak memory 84 MB instead of 115 MB
+_DESIGN_ENTRIES = 2 ** 20
 # the C kernels' compiler flags: optimised, but IEEE-exact (no reassociation, no fused multiply-add),
 # so that each kernel performs the numpy path's double operations in the same order (bit for bit)
 _C_FLAGS = ("-O2", "-fPIC", "-shared", "-fno-fast-math", "-ffp-contract=off")
@@ -106,40 +111,48 @@ void hotrod_arx_free_run(long n, long b, long K, const long *T, const long *d, c
 }
 
 /* The delay-free responses Z (n, P) of P candidates, two first-order modes each (j and P + j):
-   _grid_mse_1s' recursion x = p x + (g0 du[i] + g1 du[i-1]), or + g01 du[i] while du is constant. */
+   _grid_mse_1s' recursion x = p x + (g0 du[i] + g1 du[i-1]), or + g01 du[i] while du is constant.
+   x (2 P) is the state, zero on entry; samples outer, so Z is written row by row. */
 void hotrod_arx_modes(long n, long P, const double *p, const double *g0, const double *g1,
-                      const double *g01, const double *du, double *Z) {
-    for (long j = 0; j < P; ++j) {
-        double x = 0.0, y = 0.0, prev = 0.0;
-        const long q = P + j;
-        Z[j] = 0.0;
-        for (long i = 0; i < n - 1; ++i) {
-            const double cur = du[i];
-            x = x * p[j]; y = y * p[q];
-            if (cur == prev) {
-                if (cur != 0.0) { x = x + g01[j] * cur; y = y + g01[q] * cur; }
-            } else {
-                x = x + (g0[j] * cur + g1[j] * prev);
-                y = y + (g0[q] * cur + g1[q] * prev);
-            }
-            Z[(i + 1) * P + j] = x + y;
-            prev = cur;
+                      const double *g01, const double *du, double *x, double *Z) {
+    const long P2 = 2 * P;
+    double prev = 0.0;
+    for (long j = 0; j < P; ++j) Z[j] = 0.0;
+    for (long i = 0; i < n - 1; ++i) {
+        const double cur = du[i];
+        double *row = Z + (i + 1) * P;
+        if (cur == prev) {
+            if (cur != 0.0)
+                for (long j = 0; j < P2; ++j) x[j] = x[j] * p[j] + g01[j] * cur;
+            else
+                for (long j = 0; j < P2; ++j) x[j] = x[j] * p[j];
+        } else {
+            for (long j = 0; j < P2; ++j) x[j] = x[j] * p[j] + (g0[j] * cur + g1[j] * prev);
         }
+        for (long j = 0; j < P; ++j) row[j] = x[j] + x[P + j];
+        prev = cur;
     }
 }
 
-/* The squared errors (n, ncols) of the candidates cols whose output is shifted by `shift` samples:
-   e = pv - (base + Z[k - shift]) (base alone before the shift). */
-void hotrod_arx_shift_error(long n, long P, long ncols, long shift, const long *cols, const double *base,
-                            const double *Z, const double *pv, double *sq) {
-    for (long q = 0; q < ncols; ++q) {
-        const long j = cols[q];
-        const double b0 = base[q];
-        for (long k = 0; k < n; ++k) {
-            double model = b0;
-            if (k >= shift) model = model + Z[(k - shift) * P + j];
-            double e = pv[k] - model;
-            sq[k * ncols + q] = e * e;
+/* The squared errors of G groups of candidates, group g those whose output is shifted by shifts[g]
+   samples: e = pv - (base + Z[k - shift]) (base alone before the shift).  Group g is the candidates
+   cols[starts[g] .. starts[g+1]) (base in the same order); its errors are the C-order (n, size)
+   block at sq + n starts[g].  Samples outer: one pass over Z. */
+void hotrod_arx_shift_error(long n, long P, long G, const long *starts, const long *shifts, const long *cols,
+                            const double *base, const double *Z, const double *pv, double *sq) {
+    for (long k = 0; k < n; ++k) {
+        for (long g = 0; g < G; ++g) {
+            const long lo = starts[g], size = starts[g + 1] - lo;
+            double *out = sq + n * lo + k * size;
+            if (k < shifts[g]) {
+                for (long q = 0; q < size; ++q) { double e = pv[k] - base[lo + q]; out[q] = e * e; }
+            } else {
+                const double *z = Z + (k - shifts[g]) * P;
+                for (long q = 0; q < size; ++q) {
+                    double e = pv[k] - (base[lo + q] + z[cols[lo + q]]);
+                    out[q] = e * e;
+                }
+            }
         }
     }
 }
@@ -162,7 +175,7 @@ def _load_native():
                  library.hotrod_arx_shift_error)
     except (OSError, AttributeError):
         return None
-    for func, longs, pointers in zip(funcs, (4, 3, 2, 4), (6, 7, 6, 5)):
+    for func, longs, pointers in zip(funcs, (4, 3, 2, 3), (6, 7, 7, 7)):
         func.argtypes = [ctypes.c_long] * longs + [ctypes.c_void_p] * pointers
         func.restype = None
     return funcs
@@ -322,16 +335,18 @@ class ArxSearch:
         return b.summary() + "\n" + "\n".join(lines)
 
 
-def _design(cv, pv, T: int, ds, npts) -> tuple:
+def _design(cv, pv, T: int, ds, npts, rows: int) -> tuple:
     r"""``(M, scale)``: the augmented design :math:`[\Phi / s\,|\,y]` of the regressions of one ``T``
     (one per shift in ``ds``, zero rows padding the shorter ones) and its column scales :math:`s`
-    (each column's largest magnitude, 1 for a zero column), shape ``(len(ds), 1, 5)``.
+    (each column's largest magnitude, 1 for a zero column), shape ``(len(ds), 1, 5)``.  ``rows`` is the
+    regressions' common number of rows, that of the T's longest (its smallest shift), so that a
+    regression's matrix, and with it its QR, is the same whichever chunk of shifts it is formed in.
 
     Row :math:`j` of shift :math:`d` is :math:`[y_{j+1}, y_j, u_{j+1}, u_j, 1 \,|\, y_{j+2}]` with
     :math:`y_k = PV[kT + d]`, :math:`u_k = CV[kT]` (docs/arx.md).  From the compiled kernel when there is
     one (the same entries, without the numpy path's intermediate stacks), else numpy.
     """
-    n, rows = pv.size, int(npts.max()) - 2
+    n = pv.size
     funcs = _native()
     if funcs is not None:
         M, scale = np.empty((ds.size, rows, 6)), np.empty((ds.size, 1, 5))
@@ -388,9 +403,14 @@ def _grid_regressions(cv, pv, T_values, d_values):
         if ds.size == 0:
             continue
         npts = (n - 1 - ds) // T + 1
-        theta, ok = _batch_lstsq(*_design(cv, pv, T, ds, npts))
-        thetas.append(theta)
-        oks.append(ok)
+        rows = int(npts.max()) - 2
+        # chunks of shifts, so that the designs' memory stays bounded on long records (the QR of each
+        # regression is its own LAPACK call either way: the same numbers)
+        step = max(1, _DESIGN_ENTRIES // (6 * rows))
+        for lo in range(0, ds.size, step):
+            theta, ok = _batch_lstsq(*_design(cv, pv, T, ds[lo:lo + step], npts[lo:lo + step], rows))
+            thetas.append(theta)
+            oks.append(ok)
         Ts.append(np.full(ds.size, T))
         ds_all.append(ds)
         npts_all.append(npts)
@@ -472,20 +492,26 @@ def _grid_mse_1s(cv, pv, gain, tau1, tau2, dead, ambient, h):
     Z = _mode_responses(du, p, g0, g1, P)
     base = ambient + gain * cv[0]
     sse = np.empty(P)
+    shifts = np.unique(m)
+    groups = [np.flatnonzero(m == shift) for shift in shifts]
     funcs = _native()
-    for shift in np.unique(m):
-        cols = np.flatnonzero(m == shift)
-        if funcs is not None:
-            e2 = np.empty((n, cols.size))
-            idx, b = np.ascontiguousarray(cols, dtype=_LONG), np.ascontiguousarray(base[cols])
-            funcs[3](n, P, cols.size, int(shift), _ptr(idx), _ptr(b), _ptr(Z), _ptr(pv), _ptr(e2))
-        else:
-            model = np.broadcast_to(base[cols], (n, cols.size)).copy()
-            if shift < n:
-                model[shift:] += Z[: n - shift, cols]
-            e = pv[:, None] - model
-            e2 = e * e
-        sse[cols] = np.sum(e2, axis=0)
+    if funcs is not None:
+        # every group's squared errors in one pass, each a C-order (n, size) block of one buffer
+        cols = np.ascontiguousarray(np.concatenate(groups), dtype=_LONG)
+        starts = np.ascontiguousarray(np.cumsum([0] + [g.size for g in groups]), dtype=_LONG)
+        shift_c, b = np.ascontiguousarray(shifts, dtype=_LONG), np.ascontiguousarray(base[cols])
+        buffer = np.empty(n * P)
+        funcs[3](n, P, shifts.size, _ptr(starts), _ptr(shift_c), _ptr(cols), _ptr(b), _ptr(Z), _ptr(pv),
+                 _ptr(buffer))
+        for lo, hi, group in zip(starts[:-1], starts[1:], groups):
+            sse[group] = np.sum(buffer[n * lo:n * hi].reshape(n, hi - lo), axis=0)
+        return sse / n
+    for shift, cols in zip(shifts, groups):
+        model = np.broadcast_to(base[cols], (n, cols.size)).copy()
+        if shift < n:
+            model[shift:] += Z[: n - shift, cols]
+        e = pv[:, None] - model
+        sse[cols] = np.sum(e * e, axis=0)
     return sse / n
 
 
@@ -497,9 +523,9 @@ def _mode_responses(du, p, g0, g1, P: int):
     g01 = g0 + g1
     funcs = _native()
     if funcs is not None:
-        Z = np.empty((n, P))
+        Z, state = np.empty((n, P)), np.zeros(2 * P)
         p, g0, g1, g01 = (np.ascontiguousarray(a, dtype=float) for a in (p, g0, g1, g01))
-        funcs[2](n, P, _ptr(p), _ptr(g0), _ptr(g1), _ptr(g01), _ptr(du), _ptr(Z))
+        funcs[2](n, P, _ptr(p), _ptr(g0), _ptr(g1), _ptr(g01), _ptr(du), _ptr(state), _ptr(Z))
         return Z
     x = np.zeros(2 * P)
     Z = np.zeros((n, P))                          # delay-free response, modes summed
