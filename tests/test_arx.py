@@ -6,6 +6,7 @@ Expected numbers come from the seed worksheet (``../shared/seed/hotrod_sysid_wor
 
 from __future__ import annotations
 
+import json
 import math
 
 import numpy as np
@@ -369,3 +370,127 @@ def test_stated_sign_is_kept_by_the_constrained_refit(noisy_log):
     assert start["gain"] == pytest.approx(-2.0, rel=0.10)
     assert arx.ls_gain_sign((1.5, -0.6, 0.1, 0.04, 2.8)) == 1.0          # (0.14)/(0.1) > 0
     assert arx.ls_gain_sign((1.5, -0.6, -0.1, -0.04, 2.8)) == -1.0
+
+
+# ------------------------------------------------------------------ the search's compiled kernels
+# Each kernel (arx_search._C_SOURCE) is checked against a plain Python loop written here from the
+# definitions, in both paths: compiled (skipped without a compiler) and the numpy fallback (forced by
+# marking the library absent, as without cc, with HOTROD_NO_NATIVE=1 or after a failed compile).
+
+KERNEL_T, KERNEL_D = [1, 2, 3, 7], [0, 4, 9]      # bands of different lengths, shifts with and without d
+
+
+def _step_response(t, gain, tau1, tau2):
+    """Analytic unit-step response of gain / ((tau1 s + 1)(tau2 s + 1)) at time t >= 0 (0 before)."""
+    if t <= 0.0:
+        return 0.0
+    return gain * (1.0 - (tau1 * math.exp(-t / tau1) - tau2 * math.exp(-t / tau2)) / (tau1 - tau2))
+
+
+def _sopdt_sampled(cv, h, gain, tau1, tau2, dead, ambient):
+    """The SOPDT's output at the samples for the ZOH input cv (held over [i h, (i + 1) h)), delayed by
+    ``dead`` seconds: a sum of analytic step responses, one per CV move (no recursion)."""
+    moves = [(j * h, cv[j] - cv[j - 1]) for j in range(1, len(cv)) if cv[j] != cv[j - 1]]
+    base = ambient + gain * cv[0]
+    return [base + sum(du * _step_response(k * h - tj - dead, gain, tau1, tau2) for tj, du in moves)
+            for k in range(len(cv))]
+
+
+@pytest.fixture(scope="module")
+def kernel_log():
+    # 700 samples of a two-lag process (G 1.8, 60 s and 15 s, 6 s delay) under a staircase with
+    # reversals, in noise: realistic data for the kernels (their truth is the plain loops below)
+    rng = np.random.default_rng(1302)
+    n = 700
+    cv = np.repeat([20.0, 55.0, 35.0, 70.0, 40.0], [40, 170, 160, 170, 160])
+    pv = np.array(_sopdt_sampled(cv, 1.0, 1.8, 60.0, 15.0, 6.0, 40.0)) + rng.normal(0.0, 0.3, n)
+    return log_from_arrays(np.arange(n, dtype=float), cv, pv, names=("time", "CO", "PV"), source="kernels")
+
+
+@pytest.fixture(params=[True, False], ids=["compiled", "numpy"])
+def kernel_path(request, monkeypatch):
+    if request.param and not arx_search.native_available():
+        pytest.skip("no C compiler (or HOTROD_NO_NATIVE=1): the numpy path is tested alone")
+    if not request.param:
+        monkeypatch.setattr(arx_search, "_NATIVE", [None])
+    return request.param
+
+
+def _arrays(log):
+    return np.ascontiguousarray(log.cv, dtype=float), np.ascontiguousarray(log.pv, dtype=float)
+
+
+def test_design_kernel_is_the_regression_rows(kernel_path, kernel_log):
+    # truth: the regression rows [y(j+1), y(j), u(j+1), u(j), 1 | y(j+2)], y(k) = PV[kT + d],
+    # u(k) = CV[kT], built one by one, each column divided by its largest magnitude.  The kernel does
+    # the same IEEE operations (a copy, a product by 1.0, a division by the same scale): tolerance 0
+    cv, pv = _arrays(kernel_log)
+    n = pv.size
+    for T in KERNEL_T:
+        ds = np.array(KERNEL_D)
+        npts = (n - 1 - ds) // T + 1
+        rows = int(npts.max()) - 2
+        M, scale = arx_search._design(cv, pv, T, ds, npts, rows)
+        assert M.shape == (ds.size, rows, 6)
+        for i, d in enumerate(KERNEL_D):
+            m = (n - 1 - d) // T + 1
+            plain = [[pv[(j + 1) * T + d], pv[j * T + d], cv[(j + 1) * T], cv[j * T], 1.0, pv[(j + 2) * T + d]]
+                     for j in range(m - 2)]
+            s = [max(abs(r[c]) for r in plain) or 1.0 for c in range(5)]
+            assert scale[i, 0].tolist() == s
+            assert M[i, :m - 2].tolist() == [[r[c] / s[c] for c in range(5)] + [r[5]] for r in plain]
+            assert not M[i, m - 2:].any()                       # padding rows are zero
+
+
+def test_free_run_kernel_is_the_worksheet_ise(kernel_path, kernel_log):
+    # truth: the worksheet's free run est(k) = a1 est(k-1) + a2 est(k-2) + b1 u(k-1) + b2 u(k-2) + c
+    # from the first two PV points, ISE = mean squared error over the m points, a plain loop.  The
+    # recursion is the same operations in the same order; only the sum's order differs (numpy's): m
+    # <= 700 positive terms, so rel 1e-12 bounds the round-off (m eps = 1.6e-13)
+    cv, pv = _arrays(kernel_log)
+    theta, ok, Ts, ds, npts = arx_search._grid_regressions(cv, pv, KERNEL_T, KERNEL_D)
+    ise = arx_search._grid_free_run_ise(cv, pv, theta, Ts, ds, npts)
+    cvs, pvs = cv.tolist(), pv.tolist()
+    for i in range(Ts.size):
+        a1, a2, b1, b2, c = theta[i].tolist()
+        T, d, m = int(Ts[i]), int(ds[i]), int(npts[i])
+        y = [pvs[k * T + d] for k in range(m)]
+        u = [cvs[k * T] for k in range(m)]
+        est = y[:2]
+        for k in range(2, m):
+            est.append(a1 * est[k - 1] + a2 * est[k - 2] + (b1 * u[k - 1] + b2 * u[k - 2] + c))
+        truth = sum((yk - ek) * (yk - ek) for yk, ek in zip(y, est)) / m
+        assert math.isfinite(truth) and ise[i] == pytest.approx(truth, rel=1e-12)
+
+
+def test_mode_kernels_are_the_analytic_response(kernel_path, kernel_log):
+    # truth: each physical candidate's SOPDT (gain, tau1, tau2, dead time, ambient) simulated as a sum
+    # of analytic step responses of the ZOH CV moves (no recursion), mse_1s its mean squared error.
+    # The kernels' exact ZOH recursion differs by round-off only: relative 1e-13 per sample on an
+    # output of ~100 against errors of ~0.3 (measured: 4e-14 at most), so rel 1e-11 on the MSE
+    cv, pv = _arrays(kernel_log)
+    grid = arx_search._grid_regressions(cv, pv, KERNEL_T, KERNEL_D)
+    physical, gain, tau1, tau2, dead, ambient, mse = arx_search._grid_continuous(cv, pv, 1.0, grid, 1.0)
+    assert physical.sum() >= 4                                   # the check covers several shifts
+    for i in np.flatnonzero(physical):
+        t1, t2 = float(tau1[i]), float(tau2[i])
+        if t1 - t2 <= arx.REPEATED_POLE_SPLIT * t1:           # the search's split of a repeated pole
+            t2 = t1 * (1 - arx.REPEATED_POLE_SPLIT)
+        model = _sopdt_sampled(cv.tolist(), 1.0, float(gain[i]), t1, t2, float(dead[i]), float(ambient[i]))
+        truth = sum((p - y) ** 2 for p, y in zip(pv.tolist(), model)) / pv.size
+        assert mse[i] == pytest.approx(truth, rel=1e-11)
+
+
+def test_compiled_and_numpy_searches_agree_bit_for_bit(hotrod_log, monkeypatch):
+    # the compiled kernels do the numpy path's double operations in the same order (flags
+    # -fno-fast-math -ffp-contract=off), and the sums stay numpy's: every candidate of the default
+    # Hot Rod search (897) is the same to the bit in both paths, and so is the chosen fit
+    if not arx_search.native_available():
+        pytest.skip("no C compiler (or HOTROD_NO_NATIVE=1): only the numpy path runs")
+    compiled = arx_search.search_arx(hotrod_log).to_dict()
+    monkeypatch.setenv("HOTROD_NO_NATIVE", "1")
+    monkeypatch.setattr(arx_search, "_NATIVE", [])              # looked up again under the new environment
+    assert arx_search.native_available() is False
+    fallback = arx_search.search_arx(hotrod_log).to_dict()
+    assert json.dumps(fallback) == json.dumps(compiled)         # floats written to the last bit (repr)
+    assert (fallback["T"], fallback["d"]) == (compiled["T"], compiled["d"])
