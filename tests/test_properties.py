@@ -187,12 +187,13 @@ def test_pv_responding_later_adds_the_shift_to_the_dead_time(seed, k):
     _check_shift(seed, k)
 
 
-@pytest.mark.slow  # ~100 s: the wrong search wanders through many integer delays
-@pytest.mark.xfail(strict=True, reason=(
-    "shooting.fit's integer-delay search stops at a local optimum when the dead time is long against the lags: "
-    "seed 3689, k = 28 gives dead_time 39.0 (fraction on its bound 1) and MSE 3.2 against 34.9 and MSE 0.038 "
-    "for the same data unshifted, reported as success=True (found by the property above over k <= 30)"))
+@pytest.mark.slow
 def test_long_shift_found_by_hypothesis():
+    # Once an expected failure (shooting.fit's integer-delay search stopped at a local optimum when the dead
+    # time is long against the lags: seed 3689, k = 28 gave dead_time 39.0 with its fraction on its bound,
+    # MSE 3.2 against 34.9 and 0.038 unshifted, reported as success), found by the property above over
+    # k <= 30.  One NLP over an 8-sample delay window with the search stepping by windows (issue 13,
+    # docs/fit.md) finds it: the shift adds exactly k samples, as for the short shifts above.
     _check_shift(3689, 28)
 
 
