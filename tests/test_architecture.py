@@ -127,18 +127,23 @@ def test_functions_are_short_or_say_why():
                     "in a comment ('# long because ...')")
 
 
-def test_hotrod_fit_imports_only_its_own_path():
-    # Truth: the import rule of docs/architecture.md (a verb imports its own module and the layers it calls,
-    # never another verb's or the heavy packages), checked on the modules a fresh interpreter holds once
-    # the ``fit`` parser is built -- the state in which ``hotrod fit`` starts reading the log.
+def _modules_at_start_up(verb: str) -> list:
+    """The modules a fresh interpreter holds once the parser of ``hotrod <verb>`` is built."""
     probe = ("import json, sys\n"
              "from hotrod_nlp.cli import build_parser\n"
-             "build_parser(only='fit')\n"
+             f"build_parser(only={verb!r})\n"
              "print(json.dumps(sorted(sys.modules)))\n")
     env = dict(os.environ, PYTHONPATH=str(PACKAGE.parent))
     done = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, env=env, timeout=120)
     assert done.returncode == 0, done.stderr
-    modules = json.loads(done.stdout)
+    return json.loads(done.stdout)
+
+
+def test_hotrod_fit_imports_only_its_own_path():
+    # Truth: the import rule of docs/architecture.md (a verb imports its own module and the layers it calls,
+    # never another verb's or the heavy packages), checked on the modules a fresh interpreter holds once
+    # the ``fit`` parser is built -- the state in which ``hotrod fit`` starts reading the log.
+    modules = _modules_at_start_up("fit")
     ours = [m for m in modules if m.startswith("hotrod_nlp.")]
     container = {"hotrod_nlp.commands", "hotrod_nlp.diagnosis", "hotrod_nlp.workflows"}  # bare __init__ only
     stray = [m for m in ours if m not in container and not any(m == p or m.startswith(p + ".")
@@ -156,14 +161,7 @@ DIAGNOSE_PATH_FORBIDDEN = ("scipy", "matplotlib", "cvxpy", "dask", "openpyxl", "
 def test_hotrod_diagnose_starts_without_the_heavy_packages():
     # Truth: the import rule of docs/architecture.md ("Import rules": scipy.optimize is lazy, for the
     # diagnosis' bounded searches only), checked on a fresh interpreter once the ``diagnose`` parser is built.
-    probe = ("import json, sys\n"
-             "from hotrod_nlp.cli import build_parser\n"
-             "build_parser(only='diagnose')\n"
-             "print(json.dumps(sorted(sys.modules)))\n")
-    env = dict(os.environ, PYTHONPATH=str(PACKAGE.parent))
-    done = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, env=env, timeout=120)
-    assert done.returncode == 0, done.stderr
-    modules = json.loads(done.stdout)
+    modules = _modules_at_start_up("diagnose")
     heavy = sorted({m.split(".")[0] for m in modules if m.split(".")[0] in DIAGNOSE_PATH_FORBIDDEN})
     assert heavy == [], f"hotrod diagnose imports {heavy} at start-up"
     assert "hotrod_nlp.tuning.tune" not in modules, "hotrod diagnose imports the tuning at start-up"
