@@ -26,15 +26,18 @@ When (``HOTROD_FIT_KERNELS`` in the environment):
 
 ``HOTROD_NO_NATIVE=1`` or no C compiler: ``off``.
 
-Checked before use.  Each compiled kernel is evaluated once beside its SX function at a fixed
-pseudo-random point; a difference beyond :data:`CHECK_RTOL` (or a sparsity that differs) drops the
-whole library for this NLP, which then runs in the virtual machine.  The generated C performs the
+Checked before use.  Each compiled value kernel is evaluated once beside its SX function at a fixed
+pseudo-random point, and every kernel's sizes are checked; a difference beyond :data:`CHECK_RTOL`
+(or a size that differs) drops the whole library for this NLP, which then runs in the virtual
+machine.  The derivative kernels are not derived at all when the library is found (0.05 s of
+``ca.hessian`` per Hot Rod NLP): the library's name hashes what they are derived from.  The generated C performs the
 virtual machine's operations in its order, compiled without fast-math or contraction, so a fit
 agrees with the virtual machine's to round-off (tests/test_kernels.py).
 
 The cache key is the kernels' value functions (serialised), the derivation code of
-:mod:`~hotrod_nlp.ident.separable`, each kernel's size, CasADi's version and the flags: generating
-the C text itself (0.15 s for the SOPDT) is left for when a compile is needed.
+:mod:`~hotrod_nlp.ident.separable`, each kernel's kind, Hessian recipe and sizes, CasADi's version
+and the flags: deriving the derivative kernels and generating the C text (0.15 s for the SOPDT) are
+left for when a compile is needed.
 """
 
 from __future__ import annotations
@@ -86,7 +89,8 @@ def _name(i: int) -> str:
 
 
 def _fingerprint(kernels) -> str:
-    """The cache key of ``kernels`` (module docstring): what determines their generated C."""
+    """The cache key of ``kernels`` (module docstring): what determines their generated C -- without
+    deriving the derivative kernels (a cached library then never needs them)."""
     digest = hashlib.sha256()
     digest.update(ca.__version__.encode())
     digest.update(inspect.getsource(separable._derive_jacobian).encode())
@@ -98,8 +102,7 @@ def _fingerprint(kernels) -> str:
             if function is not None and id(function) not in serialised:
                 serialised[id(function)] = hashlib.sha256(function.serialize().encode()).hexdigest()
         residual = serialised.get(id(e.residual), "") if e.residual is not None else ""
-        f = k.function
-        digest.update(f"{k.kind}|{f.n_instructions()}|{f.sz_w()}|{serialised[id(e.function)]}|{residual}\n".encode())
+        digest.update(f"{k.kind}|{k.recipe}|{k.sizes()}|{serialised[id(e.function)]}|{residual}\n".encode())
     return digest.hexdigest()
 
 
@@ -135,8 +138,19 @@ def _agrees(external: ca.Function, reference: ca.Function, rng) -> bool:
     return True
 
 
+def _has_sizes(external: ca.Function, kernel) -> bool:
+    """Whether ``external`` takes and returns what ``kernel`` does (dense, :meth:`Kernel.sizes`)."""
+    ins, out = kernel.sizes()
+    return (external.n_in() == len(ins) and external.n_out() == 1
+            and all(external.size_in(j) == (n, 1) for j, n in enumerate(ins)) and external.size_out(0) == out)
+
+
 def _load(path, kernels) -> list | None:
-    """The compiled kernels of the library at ``path``, or None if any is missing or disagrees."""
+    """The compiled kernels of the library at ``path``, or None if any is missing or disagrees.
+
+    Value kernels are evaluated beside their SX functions; derivative kernels are checked for their
+    sizes only (deriving them to compare would cost what the cache saves; the library's name already
+    hashes what they are derived from)."""
     rng = np.random.default_rng(20261215)
     out = []
     for i, k in enumerate(kernels):
@@ -144,7 +158,9 @@ def _load(path, kernels) -> list | None:
             external = ca.external(_name(i), str(path))
         except RuntimeError:
             return None
-        if not _agrees(external, k.function, rng):
+        if not _has_sizes(external, k):
+            return None
+        if k.kind == "value" and not _agrees(external, k.function, rng):
             return None
         out.append(external)
     return out

@@ -85,22 +85,41 @@ class Element:
         return int(self.var_index.shape[1])
 
 
-@dataclass
 class Kernel:
     r"""One small SX function of an element, evaluated by ``map`` over the element's instances.
 
     ``kind`` is ``"value"`` (``(z, d) -> r``, the element's own function), ``"jacobian"`` (``(z, d) ->
     dr/dz``, dense, m x nz) or ``"hessian"`` (``(z, d, lam) -> d2(lam'r)/dz2``, dense, nz x nz; for the
-    Gauss-Newton Hessian :math:`2\,\lambda\, J_e^\top J_e` of a residual element).
+    Gauss-Newton Hessian :math:`2\,\lambda\, J_e^\top J_e` of a residual element); ``recipe`` is the
+    Hessian's, ``"exact"`` or ``"gauss-newton"`` (empty for the other kinds).  A derivative kernel's SX
+    function is derived on first use of :attr:`function` (``ca.hessian`` costs 0.05 s per Hot Rod NLP),
+    so a kernel found compiled in the cache (:mod:`hotrod_nlp.ident.kernels`) is never derived.
     """
 
-    element: Element
-    kind: str
-    function: ca.Function
+    def __init__(self, element: Element, kind: str, derive, recipe: str = ""):
+        self.element, self.kind, self.recipe = element, kind, recipe
+        self._derive, self._function = derive, None
+
+    @property
+    def function(self) -> ca.Function:
+        """The SX function (derived on first use)."""
+        if self._function is None:
+            self._function = self._derive()
+        return self._function
 
     @property
     def instances(self) -> int:
         return self.element.instances
+
+    def sizes(self) -> tuple:
+        """``(input lengths, output shape)`` of :attr:`function`, known without deriving it."""
+        e = self.element
+        nz, nd, m = e.size_var, e.function.size1_in(1), e.size_out
+        if self.kind == "value":
+            return (nz, nd), (m, 1)
+        if self.kind == "jacobian":
+            return (nz, nd), (m, nz)
+        return (nz, nd, m), (nz, nz)
 
 
 #: Most derived kernels kept (:func:`_derived`): the NLPs of one pipeline run share at most a few
@@ -367,10 +386,10 @@ class SeparableNLP:
     def kernels(self) -> list:
         """Every :class:`Kernel` of this NLP: each element's values, each constraint element's Jacobian
         block and each element's Hessian block (in the order the NLP is assembled)."""
-        out = [Kernel(e, "value", e.function) for e in self.objective + self.constraints]
-        out += [Kernel(e, "jacobian", _jacobian_kernel(e)) for e in self.constraints]
+        out = [Kernel(e, "value", lambda e=e: e.function) for e in self.objective + self.constraints]
+        out += [Kernel(e, "jacobian", lambda e=e: _jacobian_kernel(e)) for e in self.constraints]
         gauss_newton = self.hessian == "gauss-newton"
-        out += [Kernel(e, "hessian", _hessian_kernel(e, gauss_newton))
+        out += [Kernel(e, "hessian", lambda e=e: _hessian_kernel(e, gauss_newton), self.hessian)
                 for e in self.objective + ([] if gauss_newton else self.constraints)]
         return out
 
