@@ -6,11 +6,20 @@ choose them, because it is averaged over different points for each ``T``.
 from the step response's apparent dead time and rise, :func:`step_features`) and ranks
 them by ``mse_1s``: the continuous-time equivalent of each fit simulated at the log's own
 rate over the whole record (:mod:`hotrod_nlp.ident.arx`, docs/arx.md).  The regressions
-of one T are solved as one batch (:func:`_batch_lstsq`), and the free runs and whole-record
-simulations of all candidates are one vectorised recursion each (the ``_grid_*``
-functions), so the default grid costs tens of milliseconds.  When no least-squares model
-is physical, the :data:`CONSTRAINED_SEARCH_COUNT` candidates of smallest ISE are refitted
-by the constrained QP.
+of one T are solved as batches (:func:`_batch_lstsq`), and the free runs and whole-record
+simulations of all candidates are one recursion each (the ``_grid_*`` functions), so the
+default grid costs tens of milliseconds.  When no least-squares model is physical, the
+:data:`CONSTRAINED_SEARCH_COUNT` candidates of smallest ISE are refitted by the constrained QP.
+
+Where a C compiler is present, the design matrices, the free runs and the mode recursion of
+the whole-record simulations (Python-level loops over the samples in numpy) are small C
+kernels compiled once per machine and cached (:mod:`hotrod_nlp.compiled`, loaded once per
+process).  They perform the numpy path's double operations in the same order, with
+IEEE-exact flags (no reassociation, no fused multiply-add), and leave the sums over the
+samples to numpy, so the search's numbers are the same to the bit either way; without a
+compiler, with ``HOTROD_NO_NATIVE=1`` or after a failed compile the numpy path runs
+(:func:`native_available`).  At N = 86 400 the fit's start grid takes 0.2 s instead of 0.8 s
+(docs/arx.md, "The search").
 """
 
 from __future__ import annotations
@@ -59,30 +68,43 @@ _C_SOURCE = r"""
 #include <math.h>
 
 /* The augmented, column-scaled design [Phi / scale | y] of one T (b candidates, rows regression rows,
-   C order (b, rows, 6)) and the column scales (b, 5): _grid_regressions' numpy path, entry for entry. */
+   C order (b, rows, 6)) and the column scales (b, 5): _grid_regressions' numpy path, entry for entry.
+   Two passes over the samples: the scales (np.max(np.abs(.)), NaN kept), then the scaled rows. */
+static void design_row(long n, long T, long d, long npts, long j, const double *cv, const double *pv,
+                       double *r) {
+    const double v = (j + 2 < npts) ? 1.0 : 0.0;            /* the valid mask as a double */
+    long k0 = j * T + d, k1 = k0 + T, k2 = k1 + T;
+    if (k0 > n - 1) k0 = n - 1;
+    if (k1 > n - 1) k1 = n - 1;
+    if (k2 > n - 1) k2 = n - 1;
+    r[0] = pv[k1] * v; r[1] = pv[k0] * v;
+    r[2] = cv[(j + 1) * T] * v; r[3] = cv[j * T] * v; r[4] = 1.0 * v;
+    r[5] = pv[k2] * v;
+}
+
 void hotrod_arx_design(long n, long b, long rows, long T, const long *d, const long *npts,
                        const double *cv, const double *pv, double *M, double *scale) {
     for (long i = 0; i < b; ++i) {
-        double *Mi = M + i * rows * 6, *s = scale + i * 5;
-        for (long c = 0; c < 5; ++c) s[c] = 0.0;
+        double s[5] = {0.0, 0.0, 0.0, 0.0, 0.0}, r[6];
+        int nan[5] = {0, 0, 0, 0, 0};
         for (long j = 0; j < rows; ++j) {
-            double v = (j + 2 < npts[i]) ? 1.0 : 0.0;          /* the valid mask as a double */
-            long k0 = j * T + d[i], k1 = k0 + T, k2 = k1 + T;
-            if (k0 > n - 1) k0 = n - 1;
-            if (k1 > n - 1) k1 = n - 1;
-            if (k2 > n - 1) k2 = n - 1;
-            double *r = Mi + j * 6;
-            r[0] = pv[k1] * v; r[1] = pv[k0] * v;
-            r[2] = cv[(j + 1) * T] * v; r[3] = cv[j * T] * v; r[4] = 1.0 * v;
-            r[5] = pv[k2] * v;
-            for (long c = 0; c < 5; ++c) {                       /* np.max(np.abs(.)), NaN kept */
-                double a = fabs(r[c]);
-                if (isnan(a) || (!isnan(s[c]) && a > s[c])) s[c] = a;
+            design_row(n, T, d[i], npts[i], j, cv, pv, r);
+            for (long c = 0; c < 5; ++c) {
+                const double a = fabs(r[c]);
+                nan[c] |= isnan(a);
+                s[c] = a > s[c] ? a : s[c];
             }
         }
-        for (long c = 0; c < 5; ++c) if (s[c] == 0.0) s[c] = 1.0;
-        for (long j = 0; j < rows; ++j)
-            for (long c = 0; c < 5; ++c) Mi[j * 6 + c] = Mi[j * 6 + c] / s[c];
+        for (long c = 0; c < 5; ++c) {
+            if (nan[c]) s[c] = NAN;                              /* numpy's max of a NaN column */
+            scale[i * 5 + c] = s[c] == 0.0 ? 1.0 : s[c];
+        }
+        double *Mi = M + i * rows * 6;
+        for (long j = 0; j < rows; ++j) {
+            design_row(n, T, d[i], npts[i], j, cv, pv, r);
+            for (long c = 0; c < 5; ++c) Mi[j * 6 + c] = r[c] / scale[i * 5 + c];
+            Mi[j * 6 + 5] = r[5];
+        }
     }
 }
 
