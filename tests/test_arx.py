@@ -481,15 +481,20 @@ def test_mode_kernels_are_the_analytic_response(kernel_path, kernel_log):
         assert mse[i] == pytest.approx(truth, rel=1e-11)
 
 
-def test_compiled_and_numpy_searches_agree_bit_for_bit(hotrod_log, monkeypatch):
+@pytest.mark.parametrize("off", ["HOTROD_NO_NATIVE", "failed compile"])
+def test_compiled_and_numpy_searches_agree_bit_for_bit(hotrod_log, monkeypatch, off):
     # the compiled kernels do the numpy path's double operations in the same order (flags
     # -fno-fast-math -ffp-contract=off), and the sums stay numpy's: every candidate of the default
-    # Hot Rod search (897) is the same to the bit in both paths, and so is the chosen fit
+    # Hot Rod search (897) is the same to the bit in both paths, and so is the chosen fit.  The numpy
+    # path runs with HOTROD_NO_NATIVE=1, or when the library cannot be built (compiled.library None)
     if not arx_search.native_available():
         pytest.skip("no C compiler (or HOTROD_NO_NATIVE=1): only the numpy path runs")
     compiled = arx_search.search_arx(hotrod_log).to_dict()
-    monkeypatch.setenv("HOTROD_NO_NATIVE", "1")
-    monkeypatch.setattr(arx_search, "_NATIVE", [])              # looked up again under the new environment
+    if off == "HOTROD_NO_NATIVE":
+        monkeypatch.setenv("HOTROD_NO_NATIVE", "1")
+    else:
+        monkeypatch.setattr(arx_search.compiled, "library", lambda *args, **kwargs: None)
+    monkeypatch.setattr(arx_search, "_NATIVE", [])              # looked up again
     assert arx_search.native_available() is False
     fallback = arx_search.search_arx(hotrod_log).to_dict()
     assert json.dumps(fallback) == json.dumps(compiled)         # floats written to the last bit (repr)
