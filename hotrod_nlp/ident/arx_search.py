@@ -117,7 +117,10 @@ void hotrod_arx_free_run(long n, long b, long K, const long *T, const long *d, c
         const double b2 = theta[5 * i + 3], c = theta[5 * i + 4];
         const long t = T[i], mi = m[i] < K ? m[i] : K;
         double e0 = pv[d[i]], e1 = pv[t + d[i]];                 /* est starts as PV */
-        for (long k = 0; k < mi && k < 2; ++k) sq[k * b + i] = 0.0;
+        for (long k = 0; k < mi && k < 2; ++k) {
+            double err = pv[k * t + d[i]] - (k ? e1 : e0);          /* PV - PV, as numpy's */
+            sq[k * b + i] = err * err;
+        }
         for (long k = 2; k < mi; ++k) {
             double drive = b1 * cv[(k - 1) * t] + b2 * cv[(k - 2) * t];
             drive = drive + c;
