@@ -174,22 +174,20 @@ class KernelCompiler:
         self.n_samples, self.mode, self.compiled = int(n_samples), mode, 0
 
     def __call__(self, kernels) -> list:
-        functions = [k.function for k in kernels]
         chosen = [i for i, k in enumerate(kernels) if k.instances >= MIN_INSTANCES]
-        if not chosen:
-            return functions
-        picked = [kernels[i] for i in chosen]
-        path = compiled.library(_STEM, lambda: _source(picked), KERNEL_FLAGS, key=_fingerprint(picked),
-                                compile_now=self.mode == "now",
-                                background=self.mode == "auto" and self.n_samples >= BACKGROUND_MIN_SAMPLES,
-                                timeout=FOREGROUND_TIMEOUT_S)
-        loaded = _load(path, picked) if path is not None else None
-        if loaded is None:
-            return functions
-        for i, external in zip(chosen, loaded):
-            functions[i] = external
-        self.compiled = len(loaded)
-        return functions
+        loaded = None
+        if chosen:
+            picked = [kernels[i] for i in chosen]
+            path = compiled.library(_STEM, lambda: _source(picked), KERNEL_FLAGS, key=_fingerprint(picked),
+                                    compile_now=self.mode == "now",
+                                    background=self.mode == "auto" and self.n_samples >= BACKGROUND_MIN_SAMPLES,
+                                    timeout=FOREGROUND_TIMEOUT_S)
+            loaded = _load(path, picked) if path is not None else None
+        replaced = dict(zip(chosen, loaded)) if loaded is not None else {}
+        self.compiled = len(replaced)
+        # the SX function only where no compiled one replaces it: a derivative kernel found compiled is
+        # never derived
+        return [replaced[i] if i in replaced else k.function for i, k in enumerate(kernels)]
 
 
 def kernel_compiler(n_samples: int, mode: str | None = None) -> KernelCompiler | None:
