@@ -109,29 +109,32 @@ void hotrod_arx_design(long n, long b, long rows, long T, const long *d, const l
 }
 
 /* The squared free-run errors (K, b) of b candidates (zero from each one's own length m on):
-   _grid_free_run_ise's recursion est[k] = a1 est[k-1] + a2 est[k-2] + ((b1 CV[k-1] + b2 CV[k-2]) + c). */
+   _grid_free_run_ise's recursion est[k] = a1 est[k-1] + a2 est[k-2] + ((b1 CV[k-1] + b2 CV[k-2]) + c).
+   est (2 b) holds the last two estimates of each candidate; points outer, so sq is written row by row. */
 void hotrod_arx_free_run(long n, long b, long K, const long *T, const long *d, const long *m,
-                         const double *theta, const double *cv, const double *pv, double *sq) {
-    for (long i = 0; i < b; ++i) {
-        const double a1 = theta[5 * i], a2 = theta[5 * i + 1], b1 = theta[5 * i + 2];
-        const double b2 = theta[5 * i + 3], c = theta[5 * i + 4];
-        const long t = T[i], mi = m[i] < K ? m[i] : K;
-        double e0 = pv[d[i]], e1 = pv[t + d[i]];                 /* est starts as PV */
-        for (long k = 0; k < mi && k < 2; ++k) {
-            double err = pv[k * t + d[i]] - (k ? e1 : e0);          /* PV - PV, as numpy's */
-            sq[k * b + i] = err * err;
+                         const double *theta, const double *cv, const double *pv, double *est, double *sq) {
+    double *e0 = est, *e1 = est + b;
+    for (long i = 0; i < b; ++i) { e0[i] = pv[d[i]]; e1[i] = pv[T[i] + d[i]]; }   /* est starts as PV */
+    for (long k = 0; k < K; ++k) {
+        double *row = sq + k * b;
+        for (long i = 0; i < b; ++i) {
+            const long t = T[i];
+            if (k >= m[i]) { row[i] = 0.0; continue; }
+            double e2;
+            if (k < 2) {
+                e2 = k ? e1[i] : e0[i];
+            } else {
+                const double *th = theta + 5 * i;
+                double drive = th[2] * cv[(k - 1) * t] + th[3] * cv[(k - 2) * t];
+                drive = drive + th[4];
+                e2 = th[0] * e1[i];
+                e2 = e2 + th[1] * e0[i];
+                e2 = e2 + drive;
+                e0[i] = e1[i]; e1[i] = e2;
+            }
+            const double err = pv[k * t + d[i]] - e2;
+            row[i] = err * err;
         }
-        for (long k = 2; k < mi; ++k) {
-            double drive = b1 * cv[(k - 1) * t] + b2 * cv[(k - 2) * t];
-            drive = drive + c;
-            double e2 = a1 * e1;
-            e2 = e2 + a2 * e0;
-            e2 = e2 + drive;
-            double err = pv[k * t + d[i]] - e2;
-            sq[k * b + i] = err * err;
-            e0 = e1; e1 = e2;
-        }
-        for (long k = mi; k < K; ++k) sq[k * b + i] = 0.0;
     }
 }
 
@@ -200,7 +203,7 @@ def _load_native():
                  library.hotrod_arx_shift_error)
     except (OSError, AttributeError):
         return None
-    for func, longs, pointers in zip(funcs, (4, 3, 2, 3), (6, 7, 7, 7)):
+    for func, longs, pointers in zip(funcs, (4, 3, 2, 3), (6, 8, 7, 7)):
         func.argtypes = [ctypes.c_long] * longs + [ctypes.c_void_p] * pointers
         func.restype = None
     return funcs
@@ -473,10 +476,11 @@ def _free_run_squares(cv, pv, theta, T, d, m, longest: int):
     n = pv.size
     funcs = _native()
     if funcs is not None:
-        sq = np.empty((longest, T.size))
+        sq, state = np.empty((longest, T.size)), np.empty(2 * T.size)
         th = np.ascontiguousarray(theta, dtype=float)
         T, d, m = (np.ascontiguousarray(a, dtype=_LONG) for a in (T, d, m))
-        funcs[1](n, T.size, longest, _ptr(T), _ptr(d), _ptr(m), _ptr(th), _ptr(cv), _ptr(pv), _ptr(sq))
+        funcs[1](n, T.size, longest, _ptr(T), _ptr(d), _ptr(m), _ptr(th), _ptr(cv), _ptr(pv), _ptr(state),
+                 _ptr(sq))
         return sq
     k = np.arange(longest)[:, None]                     # (points, candidates)
     CV = cv[np.minimum(k * T[None, :], n - 1)]
