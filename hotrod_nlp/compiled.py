@@ -15,7 +15,9 @@ fit's element derivatives (:mod:`hotrod_nlp.ident.kernels`).  They share this mo
   recently used (by file time, renewed on every use) are deleted.
 * **Fallback.**  Without a compiler (``cc`` on the ``PATH``, or ``$CC``), when compiling fails or
   times out, or with ``HOTROD_NO_NATIVE=1`` in the environment, :func:`library` returns None and the
-  caller runs its pure-Python or CasADi-virtual-machine path, which gives the same results.
+  caller runs its pure-Python or CasADi-virtual-machine path, which gives the same results.  A
+  failed compile leaves ``<name>.failed`` beside the libraries, so later processes do not pay for
+  the same failure again (delete it to retry; it names the library, so a changed source is tried).
 
 A compile can also be started in the background (:func:`library` with ``background=True``): a
 detached compiler process that renames its output into the cache when it ends, so the caller is
@@ -118,10 +120,23 @@ def build(cc: str, folder: Path, name: str, source: str, flags, timeout: float =
         except (OSError, subprocess.SubprocessError):
             return None
         if done.returncode != 0 or not out.is_file():
+            _mark_failed(target, done.stderr.decode("utf-8", "replace"))
             return None
         os.replace(out, target)
     prune(folder, _family(name))
     return target
+
+
+def _failed_marker(target: Path) -> Path:
+    return target.with_name(target.name + ".failed")
+
+
+def _mark_failed(target: Path, reason: str) -> None:
+    """Leave ``<name>.failed`` (the compiler's last lines) so that no later process compiles it again."""
+    try:
+        _failed_marker(target).write_text(reason[-2000:], encoding="utf-8")
+    except OSError:
+        pass
 
 
 # The detached compile: compile to a temporary name, rename into place, remove the source and the
@@ -189,6 +204,8 @@ def library(stem: str, source, flags, *, key: str | None = None, compile_now: bo
     if cached.is_file():
         _touch(cached)
         return cached
+    if _failed_marker(cached).is_file():
+        return None
     if not (background or compile_now):
         return None
     text = source() if callable(source) else source
