@@ -138,44 +138,42 @@ void hotrod_arx_free_run(long n, long b, long K, const long *T, const long *d, c
     }
 }
 
-/* The delay-free responses Z (n, P) of P candidates, two first-order modes each (j and P + j):
-   _grid_mse_1s' recursion x = p x + (g0 du[i] + g1 du[i-1]), or + g01 du[i] while du is constant.
-   x (2 P) is the state, zero on entry; samples outer, so Z is written row by row. */
-void hotrod_arx_modes(long n, long P, const double *p, const double *g0, const double *g1,
-                      const double *g01, const double *du, double *x, double *Z) {
+/* The squared errors of every candidate's whole-record simulation, P candidates in G groups, group g
+   those whose output is shifted by shifts[g] whole samples; group g is the candidates
+   cols[starts[g] .. starts[g+1]) (base in the same order), its errors the C-order (n, size) block at
+   sq + n starts[g].  Per sample k: the delay-free responses Z[k] of the candidates' two first-order
+   modes (j and P + j), _grid_mse_1s' recursion x = p x + (g0 du[k-1] + g1 du[k-2]), or + g01 du[k-1]
+   while du is constant (x, 2 P, zero on entry), kept in a ring of R rows (R > every shift below n);
+   then e = pv[k] - (base + Z[k - shift]) (base alone before the shift). */
+void hotrod_arx_sim_errors(long n, long P, long G, long R, const long *starts, const long *shifts,
+                           const long *cols, const double *base, const double *p, const double *g0,
+                           const double *g1, const double *g01, const double *du, const double *pv,
+                           double *x, double *ring, double *sq) {
     const long P2 = 2 * P;
     double prev = 0.0;
-    for (long j = 0; j < P; ++j) Z[j] = 0.0;
-    for (long i = 0; i < n - 1; ++i) {
-        const double cur = du[i];
-        double *row = Z + (i + 1) * P;
-        if (cur == prev) {
-            if (cur != 0.0)
-                for (long j = 0; j < P2; ++j) x[j] = x[j] * p[j] + g01[j] * cur;
-            else
-                for (long j = 0; j < P2; ++j) x[j] = x[j] * p[j];
-        } else {
-            for (long j = 0; j < P2; ++j) x[j] = x[j] * p[j] + (g0[j] * cur + g1[j] * prev);
-        }
-        for (long j = 0; j < P; ++j) row[j] = x[j] + x[P + j];
-        prev = cur;
-    }
-}
-
-/* The squared errors of G groups of candidates, group g those whose output is shifted by shifts[g]
-   samples: e = pv - (base + Z[k - shift]) (base alone before the shift).  Group g is the candidates
-   cols[starts[g] .. starts[g+1]) (base in the same order); its errors are the C-order (n, size)
-   block at sq + n starts[g].  Samples outer: one pass over Z. */
-void hotrod_arx_shift_error(long n, long P, long G, const long *starts, const long *shifts, const long *cols,
-                            const double *base, const double *Z, const double *pv, double *sq) {
+    for (long j = 0; j < P; ++j) ring[j] = 0.0;                  /* Z[0]: at rest */
     for (long k = 0; k < n; ++k) {
+        if (k > 0) {
+            const double cur = du[k - 1];
+            double *row = ring + (k % R) * P;
+            if (cur == prev) {
+                if (cur != 0.0)
+                    for (long j = 0; j < P2; ++j) x[j] = x[j] * p[j] + g01[j] * cur;
+                else
+                    for (long j = 0; j < P2; ++j) x[j] = x[j] * p[j];
+            } else {
+                for (long j = 0; j < P2; ++j) x[j] = x[j] * p[j] + (g0[j] * cur + g1[j] * prev);
+            }
+            for (long j = 0; j < P; ++j) row[j] = x[j] + x[P + j];
+            prev = cur;
+        }
         for (long g = 0; g < G; ++g) {
             const long lo = starts[g], size = starts[g + 1] - lo;
             double *out = sq + n * lo + k * size;
             if (k < shifts[g]) {
                 for (long q = 0; q < size; ++q) { double e = pv[k] - base[lo + q]; out[q] = e * e; }
             } else {
-                const double *z = Z + (k - shifts[g]) * P;
+                const double *z = ring + ((k - shifts[g]) % R) * P;
                 for (long q = 0; q < size; ++q) {
                     double e = pv[k] - (base[lo + q] + z[cols[lo + q]]);
                     out[q] = e * e;
@@ -185,25 +183,24 @@ void hotrod_arx_shift_error(long n, long P, long G, const long *starts, const lo
     }
 }
 """
-# [(design, free run, modes, shift error) compiled functions, or None] once looked up (first use)
+# [(design, free run, simulation errors) compiled functions, or None] once looked up (first use)
 _NATIVE: list = []
 # the C type of the kernels' index arrays (C long)
 _LONG = np.dtype(ctypes.c_long)
 
 
 def _load_native():
-    """The compiled ``(design, free run, modes, shift error)`` kernels of :data:`_C_SOURCE`, or None (no
+    """The compiled ``(design, free run, simulation errors)`` kernels of :data:`_C_SOURCE`, or None (no
     compiler, ``HOTROD_NO_NATIVE=1``, a failed compile: the numpy paths run, with the same results)."""
     path = compiled.library("arx_search", _C_SOURCE, _C_FLAGS)
     if path is None:
         return None
     try:
         library = ctypes.CDLL(str(path))
-        funcs = (library.hotrod_arx_design, library.hotrod_arx_free_run, library.hotrod_arx_modes,
-                 library.hotrod_arx_shift_error)
+        funcs = (library.hotrod_arx_design, library.hotrod_arx_free_run, library.hotrod_arx_sim_errors)
     except (OSError, AttributeError):
         return None
-    for func, longs, pointers in zip(funcs, (4, 3, 2, 3), (6, 8, 7, 7)):
+    for func, longs, pointers in zip(funcs, (4, 3, 4), (6, 8, 13)):
         func.argtypes = [ctypes.c_long] * longs + [ctypes.c_void_p] * pointers
         func.restype = None
     return funcs
@@ -518,23 +515,14 @@ def _grid_mse_1s(cv, pv, gain, tau1, tau2, dead, ambient, h):
     pf = p ** (1 - np.concatenate([phi, phi]))
     g0, g1 = K * (1 - pf), K * (pf - p)           # weights of u[k-m] and u[k-m-1] in x[k+1]
     du = cv - cv[0]
-    Z = _mode_responses(du, p, g0, g1, P)
     base = ambient + gain * cv[0]
-    sse = np.empty(P)
     shifts = np.unique(m)
     groups = [np.flatnonzero(m == shift) for shift in shifts]
     funcs = _native()
     if funcs is not None:
-        # every group's squared errors in one pass, each a C-order (n, size) block of one buffer
-        cols = np.ascontiguousarray(np.concatenate(groups), dtype=_LONG)
-        starts = np.ascontiguousarray(np.cumsum([0] + [g.size for g in groups]), dtype=_LONG)
-        shift_c, b = np.ascontiguousarray(shifts, dtype=_LONG), np.ascontiguousarray(base[cols])
-        buffer = np.empty(n * P)
-        funcs[3](n, P, shifts.size, _ptr(starts), _ptr(shift_c), _ptr(cols), _ptr(b), _ptr(Z), _ptr(pv),
-                 _ptr(buffer))
-        for lo, hi, group in zip(starts[:-1], starts[1:], groups):
-            sse[group] = np.sum(buffer[n * lo:n * hi].reshape(n, hi - lo), axis=0)
-        return sse / n
+        return _compiled_sse(funcs[2], pv, du, p, g0, g1, base, shifts, groups) / n
+    Z = _mode_responses(du, p, g0, g1, P)
+    sse = np.empty(P)
     for shift, cols in zip(shifts, groups):
         model = np.broadcast_to(base[cols], (n, cols.size)).copy()
         if shift < n:
@@ -544,18 +532,33 @@ def _grid_mse_1s(cv, pv, gain, tau1, tau2, dead, ambient, h):
     return sse / n
 
 
+def _compiled_sse(kernel, pv, du, p, g0, g1, base, shifts, groups):
+    """The sums of squared errors of :func:`_grid_mse_1s`' candidates from the compiled kernel: every
+    group's squared errors (the numpy path's ``e * e``) in one pass over the samples, each group a C-order
+    ``(n, size)`` block of one buffer, summed by numpy as the numpy path sums them."""
+    n, P = pv.size, base.size
+    cols = np.ascontiguousarray(np.concatenate(groups), dtype=_LONG)
+    starts = np.ascontiguousarray(np.cumsum([0] + [g.size for g in groups]), dtype=_LONG)
+    shift_c, b = np.ascontiguousarray(shifts, dtype=_LONG), np.ascontiguousarray(base[cols])
+    below = shifts[shifts < n]
+    ring_rows = int(below.max()) + 1 if below.size else 1          # Z[k - shift] for every shift < n
+    p, g0, g1 = (np.ascontiguousarray(a, dtype=float) for a in (p, g0, g1))
+    g01 = g0 + g1
+    state, ring, buffer = np.zeros(2 * P), np.empty(ring_rows * P), np.empty(n * P)
+    kernel(n, P, shifts.size, ring_rows, _ptr(starts), _ptr(shift_c), _ptr(cols), _ptr(b), _ptr(p), _ptr(g0),
+           _ptr(g1), _ptr(g01), _ptr(du), _ptr(pv), _ptr(state), _ptr(ring), _ptr(buffer))
+    sse = np.empty(P)
+    for lo, hi, group in zip(starts[:-1], starts[1:], groups):
+        sse[group] = np.sum(buffer[n * lo:n * hi].reshape(n, hi - lo), axis=0)
+    return sse
+
+
 def _mode_responses(du, p, g0, g1, P: int):
     """The delay-free responses ``Z`` ``(n, P)`` of :func:`_grid_mse_1s`' candidates (their two modes
-    ``j`` and ``P + j`` summed): compiled, or one numpy recursion vectorised over the modes (the same
-    double operations in the same order)."""
+    ``j`` and ``P + j`` summed) by the numpy path: one recursion vectorised over the modes (the compiled
+    kernel of :func:`_compiled_sse` does the same double operations in the same order)."""
     n = du.size
     g01 = g0 + g1
-    funcs = _native()
-    if funcs is not None:
-        Z, state = np.empty((n, P)), np.zeros(2 * P)
-        p, g0, g1, g01 = (np.ascontiguousarray(a, dtype=float) for a in (p, g0, g1, g01))
-        funcs[2](n, P, _ptr(p), _ptr(g0), _ptr(g1), _ptr(g01), _ptr(du), _ptr(state), _ptr(Z))
-        return Z
     x = np.zeros(2 * P)
     Z = np.zeros((n, P))                          # delay-free response, modes summed
     steady = None                                 # (value, g01 * value) while du is constant
