@@ -222,4 +222,6 @@ def library(stem: str, source, flags, *, key: str | None = None, compile_now: bo
             path = None
         if path is not None:
             return path
+        if _failed_marker(cached).is_file():
+            return None        # the source does not compile: another folder would not help
     return None
