@@ -18,8 +18,9 @@ process).  They perform the numpy path's double operations in the same order, wi
 IEEE-exact flags (no reassociation, no fused multiply-add), and leave the sums over the
 samples to numpy, so the search's numbers are the same to the bit either way; without a
 compiler, with ``HOTROD_NO_NATIVE=1`` or after a failed compile the numpy path runs
-(:func:`native_available`).  At N = 86 400 the fit's start grid takes 0.2 s instead of 0.8 s
-(docs/arx.md, "The search").
+(:func:`native_available`).  At N = 86 400 the fit's start grid takes 0.14 s of CPU instead of
+0.70 s, and at N = 10^6 the search no longer raises the process's peak memory (docs/arx.md, "The
+search").
 """
 
 from __future__ import annotations
@@ -61,9 +62,10 @@ _DESIGN_ENTRIES = 2 ** 20
 # the C kernels' compiler flags: optimised, but IEEE-exact (no reassociation, no fused multiply-add),
 # so that each kernel performs the numpy path's double operations in the same order (bit for bit)
 _C_FLAGS = ("-O2", "-fPIC", "-shared", "-fno-fast-math", "-ffp-contract=off")
-# the C kernels of the search's three Python-level loops and its design matrices (_load_native).  Each
-# performs the operations of the numpy path it replaces, in its order; the sums over samples stay numpy's
-# (np.sum over the same array), as numpy's summation order is its own.
+# the search's C kernels (_load_native): its design matrices, its free runs and its whole-record
+# simulations (the numpy path's Python-level loops over the samples).  Each performs the operations of
+# the numpy path it replaces, in its order; the sums over samples stay numpy's (np.sum over an array of
+# the same shape and layout), as numpy's summation order is its own.
 _C_SOURCE = r"""
 #include <math.h>
 
