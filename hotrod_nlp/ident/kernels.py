@@ -5,13 +5,13 @@ Why.  A fit's time is CasADi's virtual machine evaluating the element kernels of
 and Hessian blocks -- at about 2.5 ns per instruction; on the Hot Rod one interval's Hessian block
 is 33 673 instructions, and the Hessian is 65 % of the solve.  The same expression graph written as
 C by CasADi's code generator and compiled with ``-O1`` runs the Hot Rod's IPOPT solve in 0.034 s
-instead of 0.115 s (docs/fit.md, "Compiled kernels").
+instead of 0.115 s (docs/fit.md, "The transcription chosen", item 5).
 
 What is compiled.  The kernels mapped over at least :data:`MIN_INSTANCES` instances (the intervals
 of full length): the record's last, shorter interval, the initial condition and the inequalities
-stay in the virtual machine, where they cost nothing.  Kernels do not depend on the record's length,
-so one library serves every log of the same model shape (model, hold, initial condition, RK4
-steps, node spacing, delay window, Hessian).  A value kernel carries its reverse derivative, which
+stay in the virtual machine, where they cost nothing.  Kernels do not depend on the record's length
+nor on the initial condition, so one library serves every log of the same model shape (model, hold,
+RK4 steps, node spacing, delay window, Hessian), and the steady and free fits of ``ic="auto"``.  A value kernel carries its reverse derivative, which
 the objective's gradient and IPOPT's final multipliers take through it.
 
 When (``HOTROD_FIT_KERNELS`` in the environment):
@@ -30,9 +30,10 @@ Checked before use.  Each compiled value kernel is evaluated once beside its SX 
 pseudo-random point, and every kernel's sizes are checked; a difference beyond :data:`CHECK_RTOL`
 (or a size that differs) drops the whole library for this NLP, which then runs in the virtual
 machine.  The derivative kernels are not derived at all when the library is found (0.05 s of
-``ca.hessian`` per Hot Rod NLP): the library's name hashes what they are derived from.  The generated C performs the
-virtual machine's operations in its order, compiled without fast-math or contraction, so a fit
-agrees with the virtual machine's to round-off (tests/test_kernels.py).
+``ca.hessian`` per Hot Rod NLP): the library's name hashes what they are derived from.  The
+generated C performs the virtual machine's operations in its order, compiled without fast-math or
+contraction, so a fit agrees with the virtual machine's to round-off (bit for bit on the Hot Rod;
+tests/test_kernels.py asserts 1e-9).
 
 The cache key is the kernels' value functions (serialised), the derivation code of
 :mod:`~hotrod_nlp.ident.separable`, each kernel's kind, Hessian recipe and sizes, CasADi's version
@@ -61,7 +62,8 @@ MODES = ("auto", "now", "off")
 #: (the Hot Rod's 82 full intervals are above; its last interval, 1 instance, is below).
 MIN_INSTANCES = 32
 #: Fewest samples for which ``auto`` starts a background compile (a day of 10 s data is 8 640): a fit
-#: of 20 000 samples spends about 2 s evaluating kernels, so the compile pays back within a few fits.
+#: of 20 000 samples spends about 1.5 s evaluating kernels in the virtual machine, so the compile
+#: (about 25 s of one core) pays back within a few fits of that shape.
 BACKGROUND_MIN_SAMPLES = 20_000
 #: Flags: ``-O1`` is 3.4x faster than the virtual machine on the Hot Rod's Hessian kernel, ``-O2`` no
 #: faster and slower to compile, ``-O0`` 1.3x; IEEE-exact (no reassociation, no fused multiply-add).
