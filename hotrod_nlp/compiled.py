@@ -27,6 +27,7 @@ not delayed and a later call (or process) finds the library.
 from __future__ import annotations
 
 import atexit
+import ctypes
 import hashlib
 import os
 import platform
@@ -38,7 +39,7 @@ import time
 from pathlib import Path
 
 __all__ = ["MAX_CACHED_LIBRARIES", "COMPILE_TIMEOUT_S", "native_enabled", "compiler", "cache_dir", "library",
-           "library_name", "build", "prune"]
+           "functions", "library_name", "build", "prune"]
 
 #: Libraries kept per stem family in the cache folder: beyond it the least recently used are deleted,
 #: so a batch of a thousand loops does not fill the disk.
@@ -225,3 +226,20 @@ def library(stem: str, source, flags, *, key: str | None = None, compile_now: bo
         if _failed_marker(cached).is_file():
             return None        # the source does not compile: another folder would not help
     return None
+
+
+def functions(stem: str, source: str, flags, signatures) -> tuple | None:
+    """The C functions of ``source`` compiled to a cached library (:func:`library`), in the order of
+    ``signatures``, a sequence of ``(name, argtypes, restype)``; None when there is no library or a
+    name is missing (the caller's fallback runs)."""
+    path = library(stem, source, flags)
+    if path is None:
+        return None
+    try:
+        shared = ctypes.CDLL(str(path))
+        found = tuple(getattr(shared, name) for name, _, _ in signatures)
+    except (OSError, AttributeError):
+        return None
+    for function, (_, argtypes, restype) in zip(found, signatures):
+        function.argtypes, function.restype = list(argtypes), restype
+    return found

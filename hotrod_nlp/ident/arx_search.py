@@ -194,18 +194,10 @@ _LONG = np.dtype(ctypes.c_long)
 def _load_native():
     """The compiled ``(design, free run, simulation errors)`` kernels of :data:`_C_SOURCE`, or None (no
     compiler, ``HOTROD_NO_NATIVE=1``, a failed compile: the numpy paths run, with the same results)."""
-    path = compiled.library("arx_search", _C_SOURCE, _C_FLAGS)
-    if path is None:
-        return None
-    try:
-        library = ctypes.CDLL(str(path))
-        funcs = (library.hotrod_arx_design, library.hotrod_arx_free_run, library.hotrod_arx_sim_errors)
-    except (OSError, AttributeError):
-        return None
-    for func, longs, pointers in zip(funcs, (4, 3, 4), (6, 8, 13)):
-        func.argtypes = [ctypes.c_long] * longs + [ctypes.c_void_p] * pointers
-        func.restype = None
-    return funcs
+    names = ("hotrod_arx_design", "hotrod_arx_free_run", "hotrod_arx_sim_errors")
+    return compiled.functions("arx_search", _C_SOURCE, _C_FLAGS, tuple(
+        (name, [ctypes.c_long] * longs + [ctypes.c_void_p] * pointers, None)
+        for name, longs, pointers in zip(names, (4, 3, 4), (6, 8, 13))))
 
 
 def _native():

@@ -578,23 +578,13 @@ _SCAN: list = []
 
 def _load_scan():
     """The compiled ``(hotrod_state_scan, hotrod_filter, hotrod_srivc_normal, hotrod_srivc_output_error)``,
-    or None (no compiler,
-    ``HOTROD_NO_NATIVE=1``, a failed compile)."""
-    path = compiled.library("srivc_scan", _SCAN_SOURCE, _C_FLAGS)
-    if path is None:
-        return None
-    try:
-        library = ctypes.CDLL(str(path))
-        scan, filt, normal = library.hotrod_state_scan, library.hotrod_filter, library.hotrod_srivc_normal
-        output_error = library.hotrod_srivc_output_error
-    except (OSError, AttributeError):
-        return None
-    scan.argtypes = [ctypes.c_long] * 3 + [ctypes.c_void_p] * 3
-    filt.argtypes = [ctypes.c_long] * 3 + [ctypes.c_void_p] * 5
-    normal.argtypes = [ctypes.c_long] * 4 + [ctypes.c_void_p] * 4
-    output_error.argtypes = [ctypes.c_long] * 3 + [ctypes.c_void_p] * 4
-    scan.restype = filt.restype = normal.restype = output_error.restype = None
-    return scan, filt, normal, output_error
+    or None (no compiler, ``HOTROD_NO_NATIVE=1``, a failed compile)."""
+    long, pointer = ctypes.c_long, ctypes.c_void_p
+    return compiled.functions("srivc_scan", _SCAN_SOURCE, _C_FLAGS, (
+        ("hotrod_state_scan", [long] * 3 + [pointer] * 3, None),
+        ("hotrod_filter", [long] * 3 + [pointer] * 5, None),
+        ("hotrod_srivc_normal", [long] * 4 + [pointer] * 4, None),
+        ("hotrod_srivc_output_error", [long] * 3 + [pointer] * 4, None)))
 
 
 def _native():

@@ -138,25 +138,15 @@ _ARGTYPES = [ctypes.c_int, ctypes.c_int, ctypes.c_long, _D, _D, _D, _D, _D, ctyp
              _D, ctypes.c_int, ctypes.c_int, ctypes.c_int, _D, _D, _D, _D, _D, _D, _D]
 
 
-def _library(stem: str, source: str, symbol: str):
+def _library(stem: str, source: str, symbol: str, argtypes, restype):
     """``symbol`` of ``source`` compiled to a cached shared library, or None (module docstring: fallback)."""
-    path = compiled.library(stem, source, C_FLAGS)
-    if path is None:
-        return None
-    try:
-        return getattr(ctypes.CDLL(str(path)), symbol)
-    except (OSError, AttributeError):
-        return None
+    found = compiled.functions(stem, source, C_FLAGS, ((symbol, argtypes, restype),))
+    return None if found is None else found[0]
 
 
 def _load():
     """The compiled ``hotrod_exact_loop``, or None (module docstring: fallback)."""
-    func = _library("closed_loop", _SOURCE, "hotrod_exact_loop")
-    if func is None:
-        return None
-    func.argtypes = _ARGTYPES
-    func.restype = ctypes.c_long
-    return func
+    return _library("closed_loop", _SOURCE, "hotrod_exact_loop", _ARGTYPES, ctypes.c_long)
 
 
 _FUNC: list = []   # [function or None] once looked up
@@ -256,11 +246,9 @@ def compile_update(function) -> CompiledUpdate | None:
         source = gen.dump() + _RK4_DRIVER
     except RuntimeError:
         return None
-    func = _library("closed_loop_rk4", source, "hotrod_rk4_loop")
+    func = _library("closed_loop_rk4", source, "hotrod_rk4_loop", _RK4_ARGTYPES, ctypes.c_long)
     if func is None:
         return None
-    func.argtypes = _RK4_ARGTYPES
-    func.restype = ctypes.c_long
     return CompiledUpdate(func, function.size1_in(0), function.size1_out(1), function.sz_w(), function.sz_iw())
 
 
