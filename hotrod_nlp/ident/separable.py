@@ -22,7 +22,10 @@ that is known in advance: the Jacobian's entries by one gather (:func:`_pick`),
 the Hessian's, where instances share an entry, by a few layers of gathers and
 a summing matrix over the parameters' contributions (:func:`_sum_duplicates`).
 The derivatives are exact; only their assembly differs, and it costs O(N) to
-build and evaluate.
+build and evaluate.  Each element's functions (values, Jacobian block, Hessian
+block) are :class:`Kernel` declarations, derived once per element function and
+only on first use; the ``compile_kernels`` hook may evaluate them compiled to C
+instead (:mod:`hotrod_nlp.ident.kernels`), with the same numbers.
 
 Memory at a million samples is set by what CasADi keeps per entry: an index
 per gathered entry, a row index per entry of every distinct dense shape of an
