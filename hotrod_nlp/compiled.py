@@ -39,7 +39,7 @@ import time
 from pathlib import Path
 
 __all__ = ["MAX_CACHED_LIBRARIES", "COMPILE_TIMEOUT_S", "native_enabled", "compiler", "cache_dir", "library",
-           "functions", "library_name", "build", "prune"]
+           "functions", "ieee_flags", "once", "library_name", "build", "prune"]
 
 #: Libraries kept per stem family in the cache folder: beyond it the least recently used are deleted,
 #: so a batch of a thousand loops does not fill the disk.
@@ -48,6 +48,21 @@ MAX_CACHED_LIBRARIES = 256
 COMPILE_TIMEOUT_S = 60
 #: Seconds after which a background compile's lock is taken to be stale (its process died).
 _STALE_LOCK_S = 900
+
+
+def ieee_flags(optimisation: str) -> tuple:
+    """Compiler flags for C that must give the numbers of the Python or virtual-machine path it replaces:
+    ``optimisation`` (``"-O1"`` .. ``"-O3"``), no reassociation (``-fno-fast-math``), no fused
+    multiply-add (``-ffp-contract=off``), a position-independent shared library."""
+    return (optimisation, "-fPIC", "-shared", "-fno-fast-math", "-ffp-contract=off", "-fno-strict-aliasing")
+
+
+def once(slot: list, load):
+    """``load()``'s result, computed on the first call and kept in ``slot``: a module's one-element list
+    of its compiled functions (or None), which a test may empty to have them looked up again."""
+    if not slot:
+        slot.append(load())
+    return slot[0]
 
 
 def native_enabled() -> bool:

@@ -61,7 +61,7 @@ _RANK_RTOL = 1e-10
 _DESIGN_ENTRIES = 2 ** 20
 # the C kernels' compiler flags: optimised, but IEEE-exact (no reassociation, no fused multiply-add),
 # so that each kernel performs the numpy path's double operations in the same order (bit for bit)
-_C_FLAGS = ("-O2", "-fPIC", "-shared", "-fno-fast-math", "-ffp-contract=off")
+_C_FLAGS = compiled.ieee_flags("-O2")
 # the search's C kernels (_load_native): its design matrices, its free runs and its whole-record
 # simulations (the numpy path's Python-level loops over the samples).  Each performs the operations of
 # the numpy path it replaces, in its order; the sums over samples stay numpy's (np.sum over an array of
@@ -202,9 +202,7 @@ def _load_native():
 
 def _native():
     """The compiled kernels (looked up once per process), or None."""
-    if not _NATIVE:
-        _NATIVE.append(_load_native())
-    return _NATIVE[0]
+    return compiled.once(_NATIVE, _load_native)
 
 
 def native_available() -> bool:

@@ -67,7 +67,7 @@ MIN_INSTANCES = 32
 BACKGROUND_MIN_SAMPLES = 20_000
 #: Flags: ``-O1`` is 3.4x faster than the virtual machine on the Hot Rod's Hessian kernel, ``-O2`` no
 #: faster and slower to compile, ``-O0`` 1.3x; IEEE-exact (no reassociation, no fused multiply-add).
-KERNEL_FLAGS = ("-O1", "-fPIC", "-shared", "-fno-fast-math", "-ffp-contract=off")
+KERNEL_FLAGS = compiled.ieee_flags("-O1")
 #: Seconds a foreground compile (``now``) may take before the virtual machine is used instead.
 FOREGROUND_TIMEOUT_S = 300
 #: Relative (and, below 1, absolute) difference allowed between a compiled kernel and its SX function

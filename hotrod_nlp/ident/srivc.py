@@ -168,7 +168,7 @@ NATIVE_SCAN_STATES = 4
 # 3 rows of 86 400 samples: 2.0 / 3.8 ns per row and sample with 3 / 4 states, against 8.4 / 13 at -O2;
 # the one-pass normal equations 0.6 ms against 1.2-1.5 ms per iteration).  The library compiles once
 # per machine in about 0.9 s of CPU (gcc 12), then loads from the cache
-_C_FLAGS = ("-O3", "-fPIC", "-shared", "-fno-fast-math", "-ffp-contract=off", "-fno-strict-aliasing")
+_C_FLAGS = compiled.ieee_flags("-O3")
 # _expm: scale until the norm is below this, then a Taylor series of _TAYLOR_TERMS terms.
 _EXPM_NORM = 0.5
 _TAYLOR_TERMS = 14
@@ -588,9 +588,7 @@ def _load_scan():
 
 
 def _native():
-    if not _SCAN:
-        _SCAN.append(_load_scan())
-    return _SCAN[0]
+    return compiled.once(_SCAN, _load_scan)
 
 
 def _scan_function():

@@ -53,7 +53,7 @@ __all__ = ["exact_loop", "native_available", "compile_update", "rk4_loop", "Comp
 #: family and the integrating model, SOPDT3); other plants run the Python loop.
 NATIVE_STATES = (1, 2, 3)
 #: Compiler flags: optimised, but IEEE-exact (no reassociation, no fused multiply-add).
-C_FLAGS = ("-O2", "-fPIC", "-shared", "-fno-fast-math", "-ffp-contract=off", "-fno-strict-aliasing")
+C_FLAGS = compiled.ieee_flags("-O2")
 
 _SOURCE = r"""
 #include <math.h>
@@ -153,9 +153,7 @@ _FUNC: list = []   # [function or None] once looked up
 
 
 def _function():
-    if not _FUNC:
-        _FUNC.append(_load())
-    return _FUNC[0]
+    return compiled.once(_FUNC, _load)
 
 
 def native_available() -> bool:
