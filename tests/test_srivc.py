@@ -286,17 +286,23 @@ def _loop_scan(Phi, drive):
 _SCAN_CASES = [(1, ()), (2, (3,)), (3, (2, 2)), (4, (5,)), (6, (2,))]
 
 
-@pytest.mark.parametrize("native", [True, False], ids=["compiled", "numpy"])
-def test_both_scans_are_the_sequential_recursion(native, monkeypatch):
+@pytest.fixture(params=[True, False], ids=["compiled", "numpy"])
+def scan_path(request, monkeypatch):
+    """The compiled C recursion (skipped where no compiler is present), or the numpy fallback it keeps
+    (no compiler, HOTROD_NO_NATIVE=1, a failed compile; forced here by marking the library absent)."""
+    if request.param and not srivc.native_scan_available():
+        pytest.skip("no C compiler here: the numpy path runs (the other case)")
+    if not request.param:
+        monkeypatch.setattr(srivc, "_SCAN", [None])
+    return request.param
+
+
+def test_both_scans_are_the_sequential_recursion(scan_path):
     # the compiled C recursion (where a compiler is present) and the numpy doubling scan (its fallback:
     # no compiler, HOTROD_NO_NATIVE=1, a failed compile; forced here by marking the library absent)
     # against the recursion run sample by sample in Python (the definition): random stable Phi of 1 to
     # 4 states and 6 (beyond the compiled sizes: always numpy), random drives; tolerance 1e-12
     # relative to the largest state: round-off of the doubling scan's 9 passes over 400 samples
-    if native and not srivc.native_scan_available():
-        pytest.skip("no C compiler here: the numpy scan runs (the other case)")
-    if not native:
-        monkeypatch.setattr(srivc, "_SCAN", [None])
     rng = np.random.default_rng(11)
     for n, batch in _SCAN_CASES:
         Phi = _stable_phi(rng, n)
@@ -342,17 +348,12 @@ def _loop_filter(d, w, y, n_samples, start):
     return np.array(out)
 
 
-@pytest.mark.parametrize("native", [True, False], ids=["compiled", "numpy"])
-def test_filters_are_the_sampled_recursions(native, monkeypatch):
+def test_filters_are_the_sampled_recursions(scan_path):
     # srivc._filter (the drives formed inside the C recursion, or built in numpy and scanned) against
     # the recursions run sample by sample in Python: the prefilter 1/A of a FOPDT and a SOPDT and the
     # instrument's 1/A^2 (4 states), at a delay fraction of 0.3, on two random inputs (from a random
     # state) and a random PV; tolerance 1e-12 relative to the largest state (round-off of the doubling
     # scan over 300 samples).  keep=1 defines the inputs' first state only: the same numbers there
-    if native and not srivc.native_scan_available():
-        pytest.skip("no C compiler here: the numpy filters run (the other case)")
-    if not native:
-        monkeypatch.setattr(srivc, "_SCAN", [None])
     rng = np.random.default_rng(5)
     lags = np.poly([-1 / 40, -1 / 9])
     for poly in (np.poly([-1 / 30]), lags, np.convolve(lags, lags)):
