@@ -45,6 +45,18 @@ continuous in the dead time across W samples inside one solve, and the integer s
 window's first delay, A[q] = :math:`u_{q-m-W}`: an interval of L samples reads L + W + 1
 contiguous entries.
 
+The chain of a linear, time-invariant model
+-------------------------------------------
+When the interval map is affine in the state and the inputs and does not depend on time (every
+linear lag model: the SOPDT, the FOPDT, the extra lag), it is
+:math:`F(x, u) = M x + N (u_{before}, u_{at}, u_{after}) + c` with :math:`M, N, c` functions of
+:math:`(p, \varphi - j, h)` alone, the same for every sample of an interval.  An interval of at least
+:data:`AFFINE_MIN_STEPS` steps then evaluates them once (``jacobian`` of the RK4 map, exact for an
+affine map) and runs its chain on them: the same map to round-off, and a third of the Hessian's
+instructions at 16 samples per node (the per-sample RK4 arithmetic is no longer differentiated twice
+per sample).  Each interval also picks its delayed CV samples once: sample i's "at" is sample
+i - 1's "after".
+
 Exact derivatives are assembled from per-interval element functions
 (:mod:`hotrod_nlp.ident.separable`), in O(N); the variable ordering that keeps the Jacobian
 block-banded is commented where the NLP is built.
@@ -65,7 +77,7 @@ from hotrod_nlp.ident.integrate import delayed_inputs, rk4_piece
 from hotrod_nlp.ident.models import Model
 from hotrod_nlp.ident.separable import Element, SeparableNLP
 
-__all__ = ["HOLDS", "INITIAL_CONDITIONS", "HESSIANS", "DEFAULT_MAX_ITER", "PROBLEM_CACHE_SIZE", "PROBLEM_CACHE_SAMPLES",
+__all__ = ["HOLDS", "INITIAL_CONDITIONS", "HESSIANS", "DEFAULT_MAX_ITER", "AFFINE_MIN_STEPS", "PROBLEM_CACHE_SIZE", "PROBLEM_CACHE_SAMPLES",
            "ShootingProblem", "ProblemKey", "ProblemCache", "problem_cache", "get_problem", "cached_problems"]
 
 
@@ -106,6 +118,38 @@ ELEMENT_FUNCTIONS_KEPT = 64
 
 # (model, hold, substeps, delay window, kind, length) -> the element functions, least recently used first.
 _ELEMENT_FUNCTIONS: OrderedDict = OrderedDict()
+
+
+#: Fewest steps of a shooting interval whose chain runs on the affine map's coefficients (module
+#: docstring, "The chain of a linear, time-invariant model").  Evaluating M, N, c costs about 300
+#: instructions, and their second derivatives about 3 400 per interval in the Hessian kernel: at one
+#: step an interval costs 3x the plain RK4 map, at four steps as much, at 16 a third (SOPDT).
+AFFINE_MIN_STEPS = 4
+
+
+# (model, hold, substeps) -> the affine map's coefficient function, or None (not affine).
+_AFFINE_MAPS: dict = {}
+
+
+def affine_coefficients(F: ca.Function, key) -> ca.Function | None:
+    """``(p, fraction, h) -> (M, N, c)`` with ``F(x, p, fraction, u_before, u_at, u_after, t, h) = M x + N u + c``
+    for every x, u and t, or None where ``F`` is not affine in (x, u) or depends on t; once per ``key``.
+
+    ``M`` and ``N`` are the symbolic Jacobians of F (constant in x and u, checked structurally), ``c``
+    its value at x = 0, u = 0: exact for an affine map."""
+    if key in _AFFINE_MAPS:
+        return _AFFINE_MAPS[key]
+    nx, npar = F.size1_in(0), F.size1_in(1)
+    x, p, u = ca.SX.sym("x", nx), ca.SX.sym("p", npar), ca.SX.sym("u", 3)
+    fraction, t, h = ca.SX.sym("fraction"), ca.SX.sym("t"), ca.SX.sym("h")
+    x_end = F(x, p, fraction, u[0], u[1], u[2], t, h)
+    M, N = ca.jacobian(x_end, x), ca.jacobian(x_end, u)
+    moving = ca.vertcat(x, u, t)
+    affine = not (ca.depends_on(ca.vec(M), moving) or ca.depends_on(ca.vec(N), moving) or ca.depends_on(x_end, t))
+    c = ca.substitute(x_end, ca.vertcat(x, u), ca.DM.zeros(nx + 3))
+    found = ca.Function("affine_map", [p, fraction, h], [M, N, c]) if affine else None
+    _AFFINE_MAPS[key] = found
+    return found
 
 
 #: Newton's method for the steady state: at most this many iterations, until the step is below
@@ -223,7 +267,6 @@ class ShootingProblem:
         self.nx = len(model.states)
         self.np = len(model.parameters)
         self._solvers: dict[tuple, ca.Function] = {}
-        self._select = None
         self._sim_cache: dict[int, ca.Function] = {}
         t_build = _time.perf_counter()
         self._build_interval()
@@ -254,6 +297,7 @@ class ShootingProblem:
             x_mid = rk4_piece(model.rhs, x, u_start, u_at, pd, tk, first, self.substeps)
             x_end = rk4_piece(model.rhs, x_mid, u_at, u_end, pd, tk + first, second, self.substeps)
         self.F = ca.Function("F", [x, p, phi, u_before, u_at, u_after, tk, h], [x_end])
+        self._affine = affine_coefficients(self.F, (model, self.hold, self.substeps))
         u0 = ca.SX.sym("u0")
         self.rhs_fn = ca.Function("rhs", [x, u0, p, tk], [ca.vertcat(*model.rhs(ca.vertsplit(x), u0, pd, tk))])
         self.y_fn = ca.Function("y", [x, p], [model.y(ca.vertsplit(x), pd)])
@@ -365,41 +409,46 @@ class ShootingProblem:
         idx, _ = self._layout[name]
         return idx[np.asarray(starts)[:, None] + np.arange(length)]
 
-    def _delayed(self, phi, window):
-        """``(fraction, u_before, u_at, u_after)`` of the interval map for the delay (m + phi) h over a
-        window of ``window[j + 1]`` = u_{k-m-j} (module docstring, "One NLP over the delay").
+    def _delayed(self, phi, delayed, steps):
+        """``(fraction, s)`` of the interval map for the delay (m + phi) h over the interval's delayed CV
+        ``delayed`` (A[q] of :attr:`_PARAMETER_LAYOUT` from its start): step i of the interval takes
+        ``u_before, u_at, u_after = s[i], s[i + 1], s[i + 2]`` (module docstring, "One NLP over the delay").
 
         The whole samples of phi pick the window's samples, the rest is the fraction: piecewise,
-        continuous in phi, and exactly today's map for a window of one."""
-        if self.delay_window == 1:
-            return phi, window[2], window[1], window[0]
-        if self._select is None:
-            W = self.delay_window
-            phi_s, window_s = ca.SX.sym("phi"), ca.SX.sym("window", W + 2)
-            # clipped at both ends: IPOPT relaxes bounds (bound_relax_factor), so phi may lie a hair
-            # outside [0, W], and a whole part outside the window would pick no sample at all
-            whole = ca.fmin(ca.fmax(ca.floor(phi_s), 0), W - 1)
-            pick = ca.vertcat(*[whole == j for j in range(W)])
-            # built once as a function: the steps of every element call it (C++ inlining, not Python)
-            self._select = ca.Function("select", [phi_s, window_s], [
-                phi_s - whole, ca.dot(pick, window_s[2:]), ca.dot(pick, window_s[1:W + 1]), ca.dot(pick, window_s[:W])])
-        fraction, u_before, u_at, u_after = self._select(phi, ca.vertcat(*window))
-        return fraction, u_before, u_at, u_after
+        continuous in phi, and exactly today's map for a window of one.  Each sample is picked once
+        for the interval (step i's "at" is step i - 1's "after"), by the same sums as a pick per step."""
+        W = self.delay_window
+        if W == 1:
+            return phi, [delayed[j] for j in range(steps + 2)]
+        # clipped at both ends: IPOPT relaxes bounds (bound_relax_factor), so phi may lie a hair
+        # outside [0, W], and a whole part outside the window would pick no sample at all
+        whole = ca.fmin(ca.fmax(ca.floor(phi), 0), W - 1)
+        pick = ca.vertcat(*[whole == j for j in range(W)])
+        return phi - whole, [ca.dot(pick, ca.vertcat(*[delayed[j + W - 1 - w] for w in range(W)]))
+                             for j in range(steps + 2)]
 
     def _run(self, z_x, p, phi, d_u, d_shared, steps):
         """Scaled states at the ``steps + 1`` samples of a shooting interval from its node's scaled
         states ``z_x``: the interval map applied sample by sample.  ``d_u`` is ``(A, t)``: the
         interval's entries of the delayed CV (``steps + W + 1`` from its start, :attr:`_PARAMETER_LAYOUT`)
-        and its samples' times; ``d_shared`` (h, x_offset, x_scale)."""
+        and its samples' times; ``d_shared`` (h, x_offset, x_scale).  An interval of at least
+        :data:`AFFINE_MIN_STEPS` steps of an affine, time-invariant map runs on its coefficients
+        (module docstring, "The chain of a linear, time-invariant model")."""
         h, x_offset, x_scale = d_shared[0], d_shared[1], d_shared[2]
         delayed, times = d_u
-        W = self.delay_window
-        x = x_offset + x_scale * z_x
         states = [z_x]
+        if not steps:
+            return states
+        fraction, s = self._delayed(phi, delayed, steps)
+        x = x_offset + x_scale * z_x
+        if self._affine is not None and steps >= AFFINE_MIN_STEPS:
+            M, N, c = self._affine(p, fraction, h)
+            for i in range(steps):
+                x = ca.mtimes(M, x) + ca.mtimes(N, ca.vertcat(s[i], s[i + 1], s[i + 2])) + c
+                states.append((x - x_offset) / x_scale)
+            return states
         for i in range(steps):
-            window = [delayed[i + W - j] for j in range(-1, W + 1)]
-            fraction, u_before, u_at, u_after = self._delayed(phi, window)
-            x = self.F(x, p, fraction, u_before, u_at, u_after, times[i], h)
+            x = self.F(x, p, fraction, s[i], s[i + 1], s[i + 2], times[i], h)
             states.append((x - x_offset) / x_scale)
         return states
 

@@ -1,0 +1,76 @@
+"""The interval map's affine form (transcription.affine_coefficients) and where the NLP uses it.
+
+The truth is the RK4 interval map itself (``ShootingProblem.F``, two RK4 pieces split at the delayed
+switch), evaluated at random points: the coefficients are its symbolic Jacobians, another
+computation of the same map.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from hotrod_nlp.diagnosis.causes.ambient_drift import AMBIENT_DRIFT
+from hotrod_nlp.diagnosis.causes.extra_lag import CAUSE as EXTRA_LAG
+from hotrod_nlp.diagnosis.causes.nonlinear_loss import CAUSE as NONLINEAR_LOSS
+from hotrod_nlp.ident import shooting, transcription
+from hotrod_nlp.ident.models import FOPDT, SOPDT
+from hotrod_nlp.io import log_from_arrays
+
+
+def _problem(model, n=40, **options):
+    return transcription.ShootingProblem(model, n, **options)
+
+
+def _random_point(rng, prob):
+    """A point of the map's domain: states, parameters near 1-200, fraction, three inputs, time, h."""
+    x = rng.uniform(50, 150, prob.nx)
+    p = rng.uniform(1, 200, prob.np)
+    return x, p, rng.uniform(0, 1), rng.uniform(0, 100, 3), rng.uniform(0, 1000), rng.uniform(0.5, 2)
+
+
+@pytest.mark.parametrize("model", [SOPDT, FOPDT, EXTRA_LAG.model], ids=lambda m: m.name)
+@pytest.mark.parametrize("hold", ["zoh", "linear"])
+def test_affine_coefficients_reproduce_the_rk4_map(model, hold):
+    prob = _problem(model, hold=hold)
+    affine = transcription.affine_coefficients(prob.F, (model, hold, prob.substeps))
+    assert affine is not None   # a linear, time-invariant lag model
+    rng = np.random.default_rng(7)
+    for _ in range(5):
+        x, p, fraction, u, t, h = _random_point(rng, prob)
+        M, N, c = (np.array(v) for v in affine(p, fraction, h))
+        expected = np.array(prob.F(x, p, fraction, u[0], u[1], u[2], t, h)).ravel()
+        # the same affine map evaluated in another order: rounding only (states 50-150)
+        np.testing.assert_allclose(M @ x + N @ u + c.ravel(), expected, rtol=0, atol=1e-10)
+
+
+@pytest.mark.parametrize("model", [AMBIENT_DRIFT, NONLINEAR_LOSS.model], ids=lambda m: m.name)
+def test_a_map_that_moves_with_time_or_state_has_no_affine_form(model):
+    """ambient_drift's map depends on t, nonlinear_loss's is not affine in the state: both keep the RK4 chain."""
+    prob = _problem(model)
+    assert transcription.affine_coefficients(prob.F, (model, prob.hold, prob.substeps)) is None
+    assert prob._affine is None
+
+
+@pytest.mark.parametrize("model", [SOPDT, NONLINEAR_LOSS.model], ids=lambda m: m.name)
+def test_spaced_nodes_reproduce_the_sample_by_sample_map(model):
+    """The NLP's states between nodes 16 samples apart (the affine chain for the SOPDT, RK4 for
+    nonlinear_loss) against the one-sample map run over the record outside the NLP."""
+    n = 200
+    rng = np.random.default_rng(3)
+    cv = np.repeat(rng.uniform(10, 70, n // 25), 25)
+    plain = transcription.ShootingProblem(model, n)
+    spaced = transcription.ShootingProblem(model, n, node_spacing=16, delay_window=8)
+    assert spaced.node_spacing - 1 >= transcription.AFFINE_MIN_STEPS   # the affine path is taken where it exists
+    p = np.array([par.default if par.default is not None else 1.0 for par in model.parameters])
+    p[:4] = [3.0, 100.0, 20.0, 70.0]
+    x0 = np.full(2, 3.0 * cv[0] + 70.0)
+    m, fraction = 5, 0.37
+    X = plain.simulate_states(x0, p, fraction, cv, m + 3, 1.0)
+    log = log_from_arrays(np.arange(n) * 1.0, cv, plain.output(X, p))
+    data = shooting._prepare(log, None)
+    P = spaced.parameter_vector(data, m, np.ones(len(p)))
+    w = spaced.decision_vector(p, 3 + fraction, (X - data.x_offset) / data.x_scale)
+    states = data.x_offset + data.x_scale * spaced.states_of(w, P)
+    # the same map in another order (the SOPDT's) or the same operations (nonlinear_loss): rounding only
+    np.testing.assert_allclose(states, X, rtol=0, atol=1e-9)
