@@ -29,33 +29,33 @@ def _random_point(rng, prob):
     return x, p, rng.uniform(0, 1), rng.uniform(0, 100, 3), rng.uniform(0, 1000), rng.uniform(0.5, 2)
 
 
-@pytest.mark.parametrize("model", [SOPDT, FOPDT, EXTRA_LAG.model], ids=lambda m: m.name)
+@pytest.mark.parametrize("model", [SOPDT, FOPDT, EXTRA_LAG.model, AMBIENT_DRIFT], ids=lambda m: m.name)
 @pytest.mark.parametrize("hold", ["zoh", "linear"])
 def test_affine_coefficients_reproduce_the_rk4_map(model, hold):
     prob = _problem(model, hold=hold)
     affine = transcription.affine_coefficients(prob.F, (model, hold, prob.substeps))
-    assert affine is not None   # a linear, time-invariant lag model
+    assert affine is not None   # a linear lag model (ambient_drift: affine in t as well)
     rng = np.random.default_rng(7)
     for _ in range(5):
         x, p, fraction, u, t, h = _random_point(rng, prob)
         M, N, c = (np.array(v) for v in affine(p, fraction, h))
         expected = np.array(prob.F(x, p, fraction, u[0], u[1], u[2], t, h)).ravel()
         # the same affine map evaluated in another order: rounding only (states 50-150)
-        np.testing.assert_allclose(M @ x + N @ u + c.ravel(), expected, rtol=0, atol=1e-10)
+        np.testing.assert_allclose(M @ x + N @ np.append(u, t) + c.ravel(), expected, rtol=0, atol=1e-10)
 
 
-@pytest.mark.parametrize("model", [AMBIENT_DRIFT, NONLINEAR_LOSS.model], ids=lambda m: m.name)
-def test_a_map_that_moves_with_time_or_state_has_no_affine_form(model):
-    """ambient_drift's map depends on t, nonlinear_loss's is not affine in the state: both keep the RK4 chain."""
+def test_a_map_not_affine_in_the_state_has_no_affine_form():
+    """nonlinear_loss's loss is quadratic in the heater state: it keeps the RK4 chain."""
+    model = NONLINEAR_LOSS.model
     prob = _problem(model)
     assert transcription.affine_coefficients(prob.F, (model, prob.hold, prob.substeps)) is None
     assert prob._affine is None
 
 
-@pytest.mark.parametrize("model", [SOPDT, NONLINEAR_LOSS.model], ids=lambda m: m.name)
+@pytest.mark.parametrize("model", [SOPDT, AMBIENT_DRIFT, NONLINEAR_LOSS.model], ids=lambda m: m.name)
 def test_spaced_nodes_reproduce_the_sample_by_sample_map(model):
-    """The NLP's states between nodes 16 samples apart (the affine chain for the SOPDT, RK4 for
-    nonlinear_loss) against the one-sample map run over the record outside the NLP."""
+    """The NLP's states between nodes 16 samples apart (the affine chain for the SOPDT and the
+    drifting ambient, RK4 for nonlinear_loss) against the one-sample map run over the record outside the NLP."""
     n = 200
     rng = np.random.default_rng(3)
     cv = np.repeat(rng.uniform(10, 70, n // 25), 25)
@@ -64,6 +64,8 @@ def test_spaced_nodes_reproduce_the_sample_by_sample_map(model):
     assert spaced.node_spacing - 1 >= transcription.AFFINE_MIN_STEPS   # the affine path is taken where it exists
     p = np.array([par.default if par.default is not None else 1.0 for par in model.parameters])
     p[:4] = [3.0, 100.0, 20.0, 70.0]
+    if model is AMBIENT_DRIFT:
+        p[4] = 0.01   # a drift that moves the states (the default is none)
     x0 = np.full(2, 3.0 * cv[0] + 70.0)
     m, fraction = 5, 0.37
     X = plain.simulate_states(x0, p, fraction, cv, m + 3, 1.0)

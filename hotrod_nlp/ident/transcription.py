@@ -45,11 +45,11 @@ continuous in the dead time across W samples inside one solve, and the integer s
 window's first delay, A[q] = :math:`u_{q-m-W}`: an interval of L samples reads L + W + 1
 contiguous entries.
 
-The chain of a linear, time-invariant model
--------------------------------------------
-When the interval map is affine in the state and the inputs and does not depend on time (every
-linear lag model: the SOPDT, the FOPDT, the extra lag), it is
-:math:`F(x, u) = M x + N (u_{before}, u_{at}, u_{after}) + c` with :math:`M, N, c` functions of
+The chain of a linear model
+---------------------------
+When the interval map is affine in the state, the inputs and the time (every linear lag model:
+the SOPDT, the FOPDT, the extra lag, and a linearly drifting ambient), it is
+:math:`F(x, u, t) = M x + N (u_{before}, u_{at}, u_{after}, t) + c` with :math:`M, N, c` functions of
 :math:`(p, \varphi - j, h)` alone, the same for every sample of an interval.  An interval of at least
 :data:`AFFINE_MIN_STEPS` steps then evaluates them once (``jacobian`` of the RK4 map, exact for an
 affine map) and runs its chain on them: the same map to round-off, and a third of the Hessian's
@@ -121,7 +121,7 @@ _ELEMENT_FUNCTIONS: OrderedDict = OrderedDict()
 
 
 #: Fewest steps of a shooting interval whose chain runs on the affine map's coefficients (module
-#: docstring, "The chain of a linear, time-invariant model").  Evaluating M, N, c costs about 300
+#: docstring, "The chain of a linear model").  Evaluating M, N, c costs about 300
 #: instructions, and their second derivatives about 3 400 per interval in the Hessian kernel: at one
 #: step an interval costs 3x the plain RK4 map, at four steps as much, at 16 a third (SOPDT).
 AFFINE_MIN_STEPS = 4
@@ -132,21 +132,23 @@ _AFFINE_MAPS: dict = {}
 
 
 def affine_coefficients(F: ca.Function, key) -> ca.Function | None:
-    """``(p, fraction, h) -> (M, N, c)`` with ``F(x, p, fraction, u_before, u_at, u_after, t, h) = M x + N u + c``
-    for every x, u and t, or None where ``F`` is not affine in (x, u) or depends on t; once per ``key``.
+    """``(p, fraction, h) -> (M, N, c)`` with ``F(x, p, fraction, u_before, u_at, u_after, t, h) = M x + N (u, t) + c``
+    for every x, u and t, or None where ``F`` is not affine in (x, u, t); once per ``key``.
 
-    ``M`` and ``N`` are the symbolic Jacobians of F (constant in x and u, checked structurally), ``c``
-    its value at x = 0, u = 0: exact for an affine map."""
+    ``M`` and ``N`` are the symbolic Jacobians of F (constant in x, u and t, checked structurally),
+    ``c`` its value at x = 0, u = 0, t = 0: exact for an affine map.  A model whose right-hand side
+    is affine in t (a drifting ambient) has an RK4 map affine in t too (its stages are evaluated at
+    t + a h with fixed a)."""
     if key in _AFFINE_MAPS:
         return _AFFINE_MAPS[key]
     nx, npar = F.size1_in(0), F.size1_in(1)
-    x, p, u = ca.SX.sym("x", nx), ca.SX.sym("p", npar), ca.SX.sym("u", 3)
-    fraction, t, h = ca.SX.sym("fraction"), ca.SX.sym("t"), ca.SX.sym("h")
-    x_end = F(x, p, fraction, u[0], u[1], u[2], t, h)
-    M, N = ca.jacobian(x_end, x), ca.jacobian(x_end, u)
-    moving = ca.vertcat(x, u, t)
-    affine = not (ca.depends_on(ca.vec(M), moving) or ca.depends_on(ca.vec(N), moving) or ca.depends_on(x_end, t))
-    c = ca.substitute(x_end, ca.vertcat(x, u), ca.DM.zeros(nx + 3))
+    x, p, v = ca.SX.sym("x", nx), ca.SX.sym("p", npar), ca.SX.sym("v", 4)   # v = (u_before, u_at, u_after, t)
+    fraction, h = ca.SX.sym("fraction"), ca.SX.sym("h")
+    x_end = F(x, p, fraction, v[0], v[1], v[2], v[3], h)
+    M, N = ca.jacobian(x_end, x), ca.jacobian(x_end, v)
+    moving = ca.vertcat(x, v)
+    affine = not (ca.depends_on(ca.vec(M), moving) or ca.depends_on(ca.vec(N), moving))
+    c = ca.substitute(x_end, moving, ca.DM.zeros(nx + 4))
     found = ca.Function("affine_map", [p, fraction, h], [M, N, c]) if affine else None
     _AFFINE_MAPS[key] = found
     return found
@@ -432,8 +434,8 @@ class ShootingProblem:
         states ``z_x``: the interval map applied sample by sample.  ``d_u`` is ``(A, t)``: the
         interval's entries of the delayed CV (``steps + W + 1`` from its start, :attr:`_PARAMETER_LAYOUT`)
         and its samples' times; ``d_shared`` (h, x_offset, x_scale).  An interval of at least
-        :data:`AFFINE_MIN_STEPS` steps of an affine, time-invariant map runs on its coefficients
-        (module docstring, "The chain of a linear, time-invariant model")."""
+        :data:`AFFINE_MIN_STEPS` steps of an affine map runs on its coefficients
+        (module docstring, "The chain of a linear model")."""
         h, x_offset, x_scale = d_shared[0], d_shared[1], d_shared[2]
         delayed, times = d_u
         states = [z_x]
@@ -444,7 +446,7 @@ class ShootingProblem:
         if self._affine is not None and steps >= AFFINE_MIN_STEPS:
             M, N, c = self._affine(p, fraction, h)
             for i in range(steps):
-                x = ca.mtimes(M, x) + ca.mtimes(N, ca.vertcat(s[i], s[i + 1], s[i + 2])) + c
+                x = ca.mtimes(M, x) + ca.mtimes(N, ca.vertcat(s[i], s[i + 1], s[i + 2], times[i])) + c
                 states.append((x - x_offset) / x_scale)
             return states
         for i in range(steps):
