@@ -9,6 +9,7 @@ generated problems.
 from __future__ import annotations
 
 import json
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -509,6 +510,19 @@ def test_auto_initial_state_keeps_a_steady_start():
     _, log = _transient_log(0)
     r = shooting.fit(log, ic="auto")
     assert r.ic == "steady" and "steady_start_contradicted" not in [w for w, _ in r.warnings]
+
+
+def test_auto_initial_state_makes_no_result_for_a_free_fit_it_does_not_choose(hotrod_log, hotrod_fit):
+    """The Hot Rod's steady start stands (F = 0.64 against 25): the free fit is solved for the F test,
+    but its covariance Jacobians are never built, and the answer is the plain steady fit's."""
+    r = shooting.fit(hotrod_log, ic="auto")
+    assert r.ic == "steady"
+    built = shooting.problem_cache.built
+    free = shooting.problem_cache.get(replace(r.problem_key, ic="free"))
+    assert shooting.problem_cache.built == built   # the free fit's own NLP, found in the cache
+    assert free._jac_fns is None
+    # truth: the steady fit (hotrod_fit, ic="steady"), the same NLP and start: the same numbers
+    assert r.params == hotrod_fit.params and r.stderr == hotrod_fit.stderr
 
 
 def test_early_residual_test_sees_a_one_signed_start():

@@ -76,3 +76,17 @@ def test_spaced_nodes_reproduce_the_sample_by_sample_map(model):
     states = data.x_offset + data.x_scale * spaced.states_of(w, P)
     # the same map in another order (the SOPDT's) or the same operations (nonlinear_loss): rounding only
     np.testing.assert_allclose(states, X, rtol=0, atol=1e-9)
+
+
+def test_a_fit_after_its_solvers_are_released_is_the_same_fit(hotrod_log, monkeypatch):
+    """release_solvers (long records drop IPOPT's memory before the covariance) and a re-solve of the
+    same NLP: the solvers are rebuilt with the same options, so the fit is the same to the last bit
+    (truth: the fit made before any release, in this process)."""
+    before = shooting.fit(hotrod_log)
+    monkeypatch.setattr(shooting, "RELEASE_SOLVERS_SAMPLES", 0)
+    released = shooting.fit(hotrod_log)
+    prob = shooting.problem_cache.get(released.problem_key)
+    assert not prob._solvers            # released before the covariance
+    again = shooting.fit(hotrod_log)    # rebuilds them
+    for r in (released, again):
+        assert r.params == before.params and r.stderr == before.stderr and r.mse == before.mse

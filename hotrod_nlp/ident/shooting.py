@@ -165,6 +165,11 @@ MAX_NODE_SPACING = 32
 #: Whole samples the dead time spans within one solve (``fit(delay_window=...)``): the start's dead
 #: time is usually within a few samples of the optimum (docs/fit.md, "One NLP over the delay").
 DELAY_WINDOW = 8
+#: Records from which a fit drops its IPOPT solvers before its covariance
+#: (:meth:`~hotrod_nlp.ident.transcription.ShootingProblem.release_solvers`): at 10^6 samples their
+#: memory is 436 MB and the process's peak fell from 1951 to 1718 MB; a later re-solve of the same NLP
+#: (the diagnosis' refits) rebuilds them, about 2 % of a fit at this length.
+RELEASE_SOLVERS_SAMPLES = 200_000
 
 
 def _start_fraction(phi, window: int = 1):
@@ -898,6 +903,16 @@ def fit(log, model: Model = SOPDT, *, start: Mapping[str, float] | None = None, 
                                              search_delay=search_delay, warm=warm, progress=progress,
                                              node_spacing=node_spacing, delay_window=delay_window,
                                              hessian=hessian), load)
+    return _fit_fixed_ic(log, model, start=start, hold=hold, ic=ic, weights=weights, substeps=substeps,
+                         max_delay_steps=max_delay_steps, max_iter=max_iter, search_delay=search_delay, warm=warm,
+                         progress=progress, load=load, node_spacing=node_spacing, delay_window=delay_window,
+                         hessian=hessian)
+
+
+def _fit_fixed_ic(log, model, *, start, hold, ic, weights, substeps, max_delay_steps, max_iter, search_delay, warm,
+                  progress, load, node_spacing, delay_window, hessian, deferred: bool = False):
+    """:func:`fit` with an initial condition other than "auto".  With ``deferred`` (no load) a
+    :class:`_PendingFit`: the solve done, its result (covariance, warnings) made only when asked for."""
     if ic not in IC_CHOICES:
         raise OptionError(f"unknown initial condition {ic!r}; choose one of {', '.join(IC_CHOICES)}")
     if load is not None and not (isinstance(load, str) and load == "auto"):
@@ -941,7 +956,24 @@ def fit(log, model: Model = SOPDT, *, start: Mapping[str, float] | None = None, 
         w0 = _initial_guess(prob, data, start_point, phi_start, m)
     best, best_m, info, tried = _solve(prob, data, start_point, max_iter, m, w0, phi_start,
                                        max_delay_steps + 1 if search_delay else 1, progress, t_solve, window=window)
-    return _make_result(prob, key, data, log, best, best_m, start_point, info, tried, pv_map, pv_log, window=window)
+    def result():
+        return _make_result(prob, key, data, log, best, best_m, start_point, info, tried, pv_map, pv_log,
+                            window=window)
+
+    if not deferred:
+        return result()
+    return _PendingFit(info.success, _residuals(prob, data, best, start_point, pv_map), result)
+
+
+@dataclass(frozen=True, eq=False)
+class _PendingFit:
+    """A solved fit whose :class:`FitResult` is made on request (``ic="auto"``'s free fit: the F test
+    needs only its residuals, and its covariance -- the largest memory of a long record's fit, and a
+    tenth of its time -- is wanted only when the free start is chosen)."""
+
+    success: bool
+    residuals: np.ndarray       # in the log's PV units, as FitResult.residuals
+    result: Callable[[], "FitResult"]
 
 
 def _normalised(pv_map: PvMap, log, model, weights, start, warm) -> tuple:
@@ -1197,7 +1229,7 @@ def _fit_auto_ic(log, model, kwargs, load) -> FitResult:
     if n_fit < min_samples(model, "free"):
         return steady
     if load is None:
-        free = fit(log, model, ic="free", **{**kwargs, "warm": None})
+        free = _fit_fixed_ic(log, model, ic="free", load=None, **{**kwargs, "warm": None}, deferred=True)
     else:
         opts = _Options(kwargs["hold"], "free", kwargs["substeps"], kwargs["max_iter"],
                         kwargs["max_delay_steps"] + 1 if kwargs["search_delay"] else 1, kwargs["progress"])
@@ -1213,7 +1245,7 @@ def _fit_auto_ic(log, model, kwargs, load) -> FitResult:
                 float(np.max(np.abs(free.residuals[mask]), initial=0.0))) or 1.0
     sse_steady = float(np.sum(wts[mask] * (steady.residuals[mask] / scale) ** 2))
     sse_free = float(np.sum(wts[mask] * (free.residuals[mask] / scale) ** 2))
-    steps = 0 if free.load is None else len(free.load.steps)
+    steps = 0 if isinstance(free, _PendingFit) or free.load is None else len(free.load.steps)
     dof = n_fit - (len(model.parameters) + 1 + len(model.states) + steps)
     # the states the free start adds: all of them, but an integrating model's steady-drift start
     # already estimates its PV level (docs/fit.md, "The integrating model")
@@ -1224,6 +1256,8 @@ def _fit_auto_ic(log, model, kwargs, load) -> FitResult:
         contradicted = [steady_start_warning(f_stat)]
     if not contradicted or not free.success:
         return steady
+    if isinstance(free, _PendingFit):
+        free = free.result()
     return replace(free, warnings=with_warning(free.warnings, contradicted))
 
 
@@ -1418,6 +1452,19 @@ def _covariance(prob, data, w, P, p_scale, at_bound, phi_at_bound, resid, mask, 
     return _Covariance(stderr, stderr_white, estimated, corr, sigma, condition, error, load_cov)
 
 
+def _trajectory(prob, data, best: _Solution, start: _StartPoint) -> tuple:
+    """``(X, fitted, residuals)`` of the solution ``best``, in the solve's PV units."""
+    X = data.x_offset + data.x_scale * prob.states_of(best.w, best.P)
+    fitted = prob.output(X, best.w[:prob.np] * start.p_scale)
+    return X, fitted, data.pv - fitted
+
+
+def _residuals(prob, data, best: _Solution, start: _StartPoint, pv_map: PvMap | None) -> np.ndarray:
+    """The residuals of ``best`` in the log's PV units (those of :func:`_make_result`)."""
+    resid = _trajectory(prob, data, best, start)[2]
+    return resid if pv_map is None else pv_map.scale * resid
+
+
 def _make_result(prob, key, data, log, best: _Solution, m, start: _StartPoint, info, tried,
                  pv_map: PvMap | None = None, pv_log=None, stage=None, window: int = 1) -> FitResult:
     """The :class:`FitResult` of the solution ``best`` of the delay window of ``window`` samples from
@@ -1431,13 +1478,13 @@ def _make_result(prob, key, data, log, best: _Solution, m, start: _StartPoint, i
     # the solve's window starts at m; its whole samples of phi are integer delay, the rest fraction
     whole, fraction = _split_delay(phi, window)
     covered = frozenset(k + j for k in tried for j in range(window))
-    X = data.x_offset + data.x_scale * prob.states_of(w, best.P)
-    fitted = prob.output(X, pvec)
-    resid = data.pv - fitted
+    X, fitted, resid = _trajectory(prob, data, best, start)
     mask = data.weight > 0
     mse = float(np.sum(data.weight[mask] * resid[mask] ** 2) / np.sum(data.weight[mask]))
     at_bound = _at_bound(p_tilde, start.lower, start.upper)
     phi_at_bound = m == 0 and phi < ZERO_DEAD_TIME_FRACTION
+    if prob.n >= RELEASE_SOLVERS_SAMPLES:
+        prob.release_solvers()   # IPOPT's memory goes before the covariance's comes (a long record's peak)
     cov = _covariance(prob, data, w, best.P, start.p_scale, at_bound, phi_at_bound, resid, mask, stage)
     pv = data.pv
     if pv_map is not None:

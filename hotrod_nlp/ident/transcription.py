@@ -75,7 +75,7 @@ from hotrod_nlp.errors import OptionError
 from hotrod_nlp.ident import kernels
 from hotrod_nlp.ident.integrate import delayed_inputs, rk4_piece
 from hotrod_nlp.ident.models import Model
-from hotrod_nlp.ident.separable import Element, SeparableNLP
+from hotrod_nlp.ident.separable import Element, SeparableNLP, release_free_memory
 
 __all__ = ["HOLDS", "INITIAL_CONDITIONS", "HESSIANS", "DEFAULT_MAX_ITER", "AFFINE_MIN_STEPS", "PROBLEM_CACHE_SIZE", "PROBLEM_CACHE_SAMPLES",
            "ShootingProblem", "ProblemKey", "ProblemCache", "problem_cache", "get_problem", "cached_problems"]
@@ -671,12 +671,9 @@ class ShootingProblem:
         hook = kernels.kernel_compiler(n)
         self._nlp = SeparableNLP(self.n_w, self.n_P, objectives, constraints, self.hessian, compile_kernels=hook)
         self.compiled_kernels = 0 if hook is None else hook.compiled
-        # For the Gauss-Newton covariance: Jacobians of the equality constraints and of the residuals.
-        _, jac_r = self._nlp.stack_and_jacobian(self._residual_elements_gn, n)
-        _, jac_eq = self._nlp.stack_and_jacobian(constraints[: (1 if self.n_ic else 0) + len(continuity)], self.n_eq)
-        # two functions, called one after the other: their working vectors are never held together
-        self._jac_fns = (ca.Function("jacobian_equalities", [self._nlp.w, self._nlp.P], [jac_eq]),
-                         ca.Function("jacobian_residuals", [self._nlp.w, self._nlp.P], [jac_r]))
+        # the equality constraints of the Gauss-Newton covariance (gauss_newton_jacobians)
+        self._equalities = constraints[: (1 if self.n_ic else 0) + len(continuity)]
+        self._jac_fns = None
         if self.node_spacing > 1:
             self._trajectory_fn = ca.Function("trajectory", [self._nlp.w, self._nlp.P], [self._trajectory()])
 
@@ -704,9 +701,24 @@ class ShootingProblem:
                                   if warm else self._nlp.solver("multiple_shooting", options))
         return self._solvers[key]
 
+    def release_solvers(self) -> None:
+        """Drop the IPOPT solvers and hand their working memory (IPOPT's vectors, MUMPS's factors) back to
+        the system; the next solve builds them again (:meth:`solver`).  At 10^6 samples that memory is
+        436 MB, which the covariance's own would come on top of."""
+        self._solvers.clear()
+        release_free_memory()
+
     def gauss_newton_jacobians(self, w, P):
         """Sparse Jacobians, at decision vector ``w`` and NLP parameters ``P``, of the equality
         constraints and of the weighted residuals (PV units), with respect to ``w``."""
+        if self._jac_fns is None:
+            # built on first use: a fit whose result is never made (ic="auto"'s free fit when the steady
+            # start stands) never builds them
+            _, jac_r = self._nlp.stack_and_jacobian(self._residual_elements_gn, self.n)
+            _, jac_eq = self._nlp.stack_and_jacobian(self._equalities, self.n_eq)
+            # two functions, called one after the other: their working vectors are never held together
+            self._jac_fns = (ca.Function("jacobian_equalities", [self._nlp.w, self._nlp.P], [jac_eq]),
+                             ca.Function("jacobian_residuals", [self._nlp.w, self._nlp.P], [jac_r]))
         return tuple(function(w, P) for function in self._jac_fns)
 
     # -- data -> NLP parameters ---------------------------------------------------------------------
