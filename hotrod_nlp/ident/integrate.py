@@ -113,14 +113,28 @@ def _step_functions(model: Model, substeps: int):
     return _SIMULATORS[key]
 
 
-def _simulator(model: Model, n: int, substeps: int):
-    """The ZOH interval map of ``model`` accumulated over ``n - 1`` intervals, its steady-state
-    Newton system and its output map; cached per (model, n, substeps).  Costs no NLP build."""
-    key = (model, n, substeps)
+#: Sample intervals per call of the simulator's accumulated map: built once per model and step count
+#: (building a map costs in proportion to its length, 10-15 ms at 1318), every record runs it chunk by
+#: chunk, the last chunk padded with its last input (those steps are discarded).
+SIMULATE_CHUNK = 1024
+
+
+def _simulator(model: Model, substeps: int):
+    """The ZOH interval map of ``model`` accumulated over :data:`SIMULATE_CHUNK` intervals, its
+    steady-state Newton system and its output map over as many samples; cached per (model,
+    substeps).  Costs no NLP build."""
+    key = (model, substeps, SIMULATE_CHUNK)
     if key not in _SIMULATORS:
         F, newton, y = _step_functions(model, substeps)
-        _SIMULATORS[key] = (F.mapaccum("sim", n - 1), newton, y.map(n))
+        _SIMULATORS[key] = (F.mapaccum("sim", SIMULATE_CHUNK), newton, y.map(SIMULATE_CHUNK))
     return _SIMULATORS[key]
+
+
+def _chunks(values: np.ndarray, count: int):
+    """``values`` in pieces of :data:`SIMULATE_CHUNK` (``count`` of them), the last padded with its last
+    value, as (1, chunk) rows."""
+    padded = np.pad(values, (0, count * SIMULATE_CHUNK - values.size), mode="edge")
+    return padded.reshape(count, 1, SIMULATE_CHUNK)
 
 
 def simulate_output(model: Model, params, cv, h: float, substeps: int, level: float = 0.0) -> np.ndarray:
@@ -132,7 +146,7 @@ def simulate_output(model: Model, params, cv, h: float, substeps: int, level: fl
     ``level``.
     """
     n = len(cv)
-    sim, newton, y = _simulator(model, n, substeps)
+    sim, newton, y = _simulator(model, substeps)
     pvec = np.array([params[k] for k in model.parameter_names], float)
     delay = params[DEAD_TIME] / h
     m = int(math.floor(delay + 1e-12))
@@ -147,9 +161,22 @@ def simulate_output(model: Model, params, cv, h: float, substeps: int, level: fl
         x = x + step
         if np.max(np.abs(step)) < _NEWTON_TOLERANCE * (1 + np.max(np.abs(x))):
             break
-    k = np.arange(n - 1)
     u_before, u_at, _ = delayed_inputs(cv, m)
-    X = sim(x, ca.repmat(pvec, 1, n - 1), ca.repmat(phi, 1, n - 1), u_before[None, :],
-            u_at[None, :], (h * k)[None, :], ca.repmat(h, 1, n - 1))
-    X = np.hstack([x.reshape(-1, 1), np.array(X)])
-    return np.array(y(X, ca.repmat(pvec, 1, n))).ravel()
+    C = SIMULATE_CHUNK
+    count = -(-(n - 1) // C)
+    shared = (ca.repmat(pvec, 1, C), ca.repmat(phi, 1, C))
+    step = ca.repmat(h, 1, C)
+    X = np.empty((x.size, count * C + 1))
+    X[:, 0] = x
+    for j, (before, at, t) in enumerate(zip(_chunks(u_before, count), _chunks(u_at, count),
+                                            _chunks(h * np.arange(n - 1), count))):
+        X[:, j * C + 1: (j + 1) * C + 1] = np.array(sim(X[:, j * C], *shared, before, at, t, step))
+    X = X[:, :n]
+    out = np.empty(n)
+    for j in range(0, n, C):
+        piece = X[:, j: j + C]
+        width = piece.shape[1]
+        if width < C:
+            piece = np.pad(piece, ((0, 0), (0, C - width)), mode="edge")
+        out[j: j + width] = np.array(y(piece, shared[0])).ravel()[:width]
+    return out
