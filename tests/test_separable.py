@@ -13,10 +13,13 @@ from hotrod_nlp.diagnosis.causes.nonlinear_loss import NONLINEAR_LOSS
 from hotrod_nlp.ident.models import SOPDT
 
 
-@pytest.fixture(params=[(SOPDT, "steady", "zoh"), (SOPDT, "free", "linear"), (NONLINEAR_LOSS, "rest", "zoh")],
-                ids=["sopdt-steady-zoh", "sopdt-free-linear", "loss-rest-zoh"])
+# the spaced ones pair each interval's residuals and continuity in one Hessian block (HessianPair),
+# the SOPDT's on the affine chain (4 steps), nonlinear_loss's on RK4
+@pytest.fixture(params=[(SOPDT, "steady", "zoh", 1), (SOPDT, "free", "linear", 1), (NONLINEAR_LOSS, "rest", "zoh", 1),
+                        (SOPDT, "steady", "zoh", 4), (NONLINEAR_LOSS, "free", "zoh", 4)],
+                ids=["sopdt-steady-zoh", "sopdt-free-linear", "loss-rest-zoh", "sopdt-spaced", "loss-spaced"])
 def built(request, monkeypatch):
-    model, ic, hold = request.param
+    model, ic, hold, spacing = request.param
     captured = {}
     original = separable.SeparableNLP.__init__
 
@@ -25,8 +28,11 @@ def built(request, monkeypatch):
         captured["nlp"] = self
 
     monkeypatch.setattr(separable.SeparableNLP, "__init__", keep)
-    shooting.ShootingProblem(model, 15, ic=ic, hold=hold)  # a fresh (uncached) small problem
-    return captured["nlp"]
+    # a fresh (uncached) small problem; spaced: intervals of 4, 4, 4 and 2 samples, a 3-sample delay window
+    shooting.ShootingProblem(model, 15, ic=ic, hold=hold, node_spacing=spacing, delay_window=3 if spacing > 1 else 1)
+    nlp = captured["nlp"]
+    assert len(nlp.pairs) == (2 if spacing > 1 else 1)   # one pair per interval length
+    return nlp
 
 
 def test_jacobian_and_hessian_match_automatic_differentiation(built):
@@ -102,3 +108,11 @@ def test_pick_takes_the_entries_of_several_blocks_without_concatenating_them():
     # entries are copied, so exactly equal
     flat = np.concatenate([v.ravel(order="F") for v in values])
     np.testing.assert_array_equal(got, flat[positions])
+
+
+def test_a_hessian_pair_must_line_up(built):
+    """A pair whose element does not take the constraint's variables is refused before any assembly."""
+    pair = built.pairs[0]
+    wrong = separable.Element(pair.element.function, pair.element.var_index[:, ::-1], pair.element.data_index)
+    with pytest.raises(ValueError, match="Hessian pair"):
+        separable.HessianPair(pair.objective, pair.constraint, wrong).check()

@@ -25,7 +25,9 @@ The derivatives are exact; only their assembly differs, and it costs O(N) to
 build and evaluate.  Each element's functions (values, Jacobian block, Hessian
 block) are :class:`Kernel` declarations, derived once per element function and
 only on first use; the ``compile_kernels`` hook may evaluate them compiled to C
-instead (:mod:`hotrod_nlp.ident.kernels`), with the same numbers.
+instead (:mod:`hotrod_nlp.ident.kernels`), with the same numbers.  An objective element and a
+constraint element that evaluate the same chain (a shooting interval's residuals and its continuity)
+may give their Hessian as one block, of a :class:`HessianPair` function that computes both at once.
 
 Memory at a million samples is set by what CasADi keeps per entry: an index
 per gathered entry, a row index per entry of every distinct dense shape of an
@@ -45,7 +47,7 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
-__all__ = ["Element", "Kernel", "SeparableNLP", "release_free_memory", "RELEASE_MIN_VARIABLES", "MAX_SUM_LAYERS",
+__all__ = ["Element", "HessianPair", "Kernel", "SeparableNLP", "release_free_memory", "RELEASE_MIN_VARIABLES", "MAX_SUM_LAYERS",
            "LAYER_MIN_SHARE"]
 
 
@@ -86,6 +88,36 @@ class Element:
     @property
     def size_var(self) -> int:
         return int(self.var_index.shape[1])
+
+
+@dataclass
+class HessianPair:
+    r"""An objective element and a constraint element over the same instances whose Hessian blocks are
+    one block of ``element``: a function ``(z, d) -> (f_e; g_e)`` of the constraint's variables that
+    computes both from one evaluation (a shooting interval's residuals and its continuity share the
+    chain of states).  Its Hessian kernel is :math:`\nabla^2_{zz}(\lambda_f f_e + \lambda_g^\top g_e)`;
+    the values and the Jacobian stay the two elements' own.
+
+    Attributes
+    ----------
+    objective, constraint : Element
+    element : Element
+        ``function`` ``(z, d) -> r`` with ``r = (f_e; g_e)`` (length 1 + the constraint's), ``var_index``
+        the constraint's, ``data_index`` its own.
+    """
+
+    objective: Element
+    constraint: Element
+    element: Element
+
+    def check(self) -> None:
+        """Refuse a pair whose pieces do not line up (ValueError)."""
+        o, c, e = self.objective, self.constraint, self.element
+        if not (o.instances == c.instances == e.instances and o.size_out == 1
+                and e.size_out == 1 + c.size_out and np.array_equal(e.var_index, c.var_index)
+                and np.array_equal(o.var_index, c.var_index[:, :o.size_var])):
+            raise ValueError("a Hessian pair needs one scalar objective term and a constraint over the same "
+                             "instances, the objective's variables the constraint's first ones")
 
 
 class Kernel:
@@ -351,6 +383,9 @@ class SeparableNLP:
         Gauss-Newton matrix :math:`2 \sum_e E_e^\top J_e^\top J_e E_e` of the objective's residual
         elements, without the constraints' curvature (Bock 1983; positive semidefinite, and
         exact at a zero-residual optimum).
+    pairs : sequence of HessianPair, optional
+        Objective and constraint elements whose Hessian blocks are one block computed from one
+        evaluation (:class:`HessianPair`); exact Hessian only.
     compile_kernels : callable, optional
         ``[Kernel] -> [casadi.Function]``: given every kernel of the NLP (each element's values, its
         constraint Jacobian block and its Hessian block, as SX functions), the functions to evaluate
@@ -360,10 +395,14 @@ class SeparableNLP:
     """
 
     def __init__(self, n_var: int, n_par: int, objective: list, constraints: list, hessian: str = "exact",
-                 compile_kernels=None):
+                 compile_kernels=None, pairs: tuple = ()):
         if hessian not in ("exact", "gauss-newton"):
             raise ValueError(f"unknown Hessian {hessian!r}")
         self.hessian = hessian
+        # the Gauss-Newton Hessian has no constraint blocks to share a chain with
+        self.pairs = tuple(pairs) if hessian == "exact" else ()
+        for pair in self.pairs:
+            pair.check()
         self.n_var, self.n_par = n_var, n_par
         self._large = n_var >= RELEASE_MIN_VARIABLES
         if self._large:
@@ -388,13 +427,22 @@ class SeparableNLP:
 
     def kernels(self) -> list:
         """Every :class:`Kernel` of this NLP: each element's values, each constraint element's Jacobian
-        block and each element's Hessian block (in the order the NLP is assembled)."""
+        block and the Hessian blocks -- each element's, or, for a :class:`HessianPair`, the pair's one
+        block (in the order the NLP is assembled)."""
         out = [Kernel(e, "value", lambda e=e: e.function) for e in self.objective + self.constraints]
         out += [Kernel(e, "jacobian", lambda e=e: _jacobian_kernel(e)) for e in self.constraints]
         gauss_newton = self.hessian == "gauss-newton"
         out += [Kernel(e, "hessian", lambda e=e: _hessian_kernel(e, gauss_newton), self.hessian)
-                for e in self.objective + ([] if gauss_newton else self.constraints)]
+                for e in self._hessian_elements()]
         return out
+
+    def _hessian_elements(self) -> list:
+        """The elements whose Hessian blocks make the Hessian: the objective's and the constraints'
+        (none with the Gauss-Newton Hessian) not in a pair, then each pair's."""
+        paired = {id(e) for pair in self.pairs for e in (pair.objective, pair.constraint)}
+        constraints = [] if self.hessian == "gauss-newton" else self.constraints
+        return ([e for e in self.objective + constraints if id(e) not in paired]
+                + [pair.element for pair in self.pairs])
 
     def _kernel(self, e: Element, kind: str) -> ca.Function:
         """The function that evaluates ``e``'s kernel ``kind``: this NLP's (perhaps compiled), or, for an
@@ -453,27 +501,39 @@ class SeparableNLP:
 
     def _hessian(self, lam_f, lam_g):
         blocks, rows, cols, positions = [], [], [], []
-        pos0 = lam_row = 0
-        gauss_newton = self.hessian == "gauss-newton"
-        for kind, elements in (("f", self.objective), ("g", [] if gauss_newton else self.constraints)):
-            for e in elements:
-                m, nz, k = e.size_out, e.size_var, e.instances
-                hess_fn = self._kernel(e, "hessian")
-                if kind == "f":
-                    lam = ca.repmat(lam_f, 1, k)
-                else:
-                    lam = ca.reshape(lam_g[lam_row: lam_row + m * k], m, k)
-                    lam_row += m * k
-                z, d = self._inputs(e)
-                blocks.append(hess_fn.map(k)(z, d, lam))  # (nz, nz*k), read column-major (as the Jacobian's)
-                # entry (instance i, a, b) sits at (i*nz + b)*nz + a of that vec
-                i, a, b = np.meshgrid(np.arange(k), np.arange(nz), np.arange(nz), indexing="ij")
-                ga, gb = e.var_index[i, a].ravel(), e.var_index[i, b].ravel()
-                keep = ga <= gb  # the upper triangle of the global Hessian
-                rows.append(ga[keep])
-                cols.append(gb[keep])
-                positions.append(pos0 + ((i * nz + b) * nz + a).ravel()[keep])
-                pos0 += k * nz * nz
+        pos0 = 0
+        # each constraint element's multipliers: its rows of g, element by element, instance by instance
+        first_row, row = {}, 0
+        for e in self.constraints:
+            first_row[id(e)] = row
+            row += e.instances * e.size_out
+
+        def multipliers_of(e):
+            start = first_row[id(e)]
+            return ca.reshape(lam_g[start: start + e.size_out * e.instances], e.size_out, e.instances)
+
+        pair_of = {id(pair.element): pair for pair in self.pairs}
+        objective = {id(e) for e in self.objective}
+        for e in self._hessian_elements():
+            nz, k = e.size_var, e.instances
+            hess_fn = self._kernel(e, "hessian")
+            if id(e) in pair_of:
+                # the pair's outputs are (the objective term, the constraint's rows): its multipliers too
+                lam = ca.vertcat(ca.repmat(lam_f, 1, k), multipliers_of(pair_of[id(e)].constraint))
+            elif id(e) in objective:
+                lam = ca.repmat(lam_f, 1, k)
+            else:
+                lam = multipliers_of(e)
+            z, d = self._inputs(e)
+            blocks.append(hess_fn.map(k)(z, d, lam))  # (nz, nz*k), read column-major (as the Jacobian's)
+            # entry (instance i, a, b) sits at (i*nz + b)*nz + a of that vec
+            i, a, b = np.meshgrid(np.arange(k), np.arange(nz), np.arange(nz), indexing="ij")
+            ga, gb = e.var_index[i, a].ravel(), e.var_index[i, b].ravel()
+            keep = ga <= gb  # the upper triangle of the global Hessian
+            rows.append(ga[keep])
+            cols.append(gb[keep])
+            positions.append(pos0 + ((i * nz + b) * nz + a).ravel()[keep])
+            pos0 += k * nz * nz
         rows, cols, positions = np.concatenate(rows), np.concatenate(cols), np.concatenate(positions)
         # unique (row, col) in compressed-column order; entries shared between instances (the
         # parameters appear in every element) are summed (_sum_duplicates)

@@ -75,7 +75,7 @@ from hotrod_nlp.errors import OptionError
 from hotrod_nlp.ident import kernels
 from hotrod_nlp.ident.integrate import delayed_inputs, rk4_piece
 from hotrod_nlp.ident.models import Model
-from hotrod_nlp.ident.separable import Element, SeparableNLP, release_free_memory
+from hotrod_nlp.ident.separable import Element, HessianPair, SeparableNLP, release_free_memory
 
 __all__ = ["HOLDS", "INITIAL_CONDITIONS", "HESSIANS", "DEFAULT_MAX_ITER", "AFFINE_MIN_STEPS", "PROBLEM_CACHE_SIZE", "PROBLEM_CACHE_SAMPLES",
            "ShootingProblem", "ProblemKey", "ProblemCache", "problem_cache", "get_problem", "cached_problems"]
@@ -589,6 +589,31 @@ class ShootingProblem:
                                     self._interval_data(self.interval_start[intervals], length, length, False)))
         return elements
 
+    def _pair_function(self, length):
+        """``(residual2; continuity)`` of an interval of ``length`` samples from one chain of states, for
+        its Hessian block (:class:`~hotrod_nlp.ident.separable.HessianPair`): z = (p~, phi, x~_node,
+        x~_node+1), d = (pv, weight, u's, t's, h, x_offset, x_scale, p_scale)."""
+        npar, nx = self.np, self.nx
+        z_node, d, d_u, shared, p = self._interval_symbols(length, length, True)
+        z_next = ca.SX.sym("z_next", nx)
+        states = self._run(z_node[npar + 1:], p, z_node[npar], d_u, shared, length)
+        x_offset, x_scale = shared[1], shared[2]
+        resid = ca.vertcat(*[(self.y_fn(x_offset + x_scale * x, p) - d[i]) / x_scale
+                             for i, x in enumerate(states[:length])])
+        squared = ca.dot(d[length: 2 * length], resid**2)
+        return ca.Function("interval_pair", [ca.vertcat(z_node, z_next), d], [ca.vertcat(squared, states[-1] - z_next)])
+
+    def _hessian_pairs(self, objectives, continuity):
+        """Each interval kind's residual and continuity elements as one Hessian block
+        (:class:`~hotrod_nlp.ident.separable.HessianPair`): their chains of states are the same, so
+        the block differentiates it once (a third fewer Hessian instructions at 16 samples per node)."""
+        pairs = []
+        for (length, intervals), objective, constraint in zip(self._interval_kinds(), objectives, continuity):
+            function = self._element_functions("pair", length, lambda: self._pair_function(length))
+            data = self._interval_data(self.interval_start[intervals], length, length, True)
+            pairs.append(HessianPair(objective, constraint, Element(function, constraint.var_index, data)))
+        return pairs
+
     def _load_continuity_element(self):
         """As :meth:`_continuity_element` with the segment's load added to the input:
         z = (p~, phi, d~_j, x~_k, x~_k+1); d = (u's, t_k, h, x_offset, x_scale, p_scale, load_scale)."""
@@ -669,7 +694,9 @@ class ShootingProblem:
         # the element kernels compiled to C where a library is cached (or is to be built now):
         # the same derivatives, about 3x faster (hotrod_nlp.ident.kernels)
         hook = kernels.kernel_compiler(n)
-        self._nlp = SeparableNLP(self.n_w, self.n_P, objectives, constraints, self.hessian, compile_kernels=hook)
+        pairs = () if self.n_load or self.hessian != "exact" else self._hessian_pairs(objectives, continuity)
+        self._nlp = SeparableNLP(self.n_w, self.n_P, objectives, constraints, self.hessian, compile_kernels=hook,
+                                 pairs=pairs)
         self.compiled_kernels = 0 if hook is None else hook.compiled
         # the equality constraints of the Gauss-Newton covariance (gauss_newton_jacobians)
         self._equalities = constraints[: (1 if self.n_ic else 0) + len(continuity)]
