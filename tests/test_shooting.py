@@ -515,6 +515,7 @@ def test_auto_initial_state_keeps_a_steady_start():
 def test_auto_initial_state_makes_no_result_for_a_free_fit_it_does_not_choose(hotrod_log, hotrod_fit):
     """The Hot Rod's steady start stands (F = 0.64 against 25): the free fit is solved for the F test,
     but its covariance Jacobians are never built, and the answer is the plain steady fit's."""
+    shooting.problem_cache.clear()   # NLPs of its own: another test's free fit may have built them
     r = shooting.fit(hotrod_log, ic="auto")
     assert r.ic == "steady"
     built = shooting.problem_cache.built

@@ -27,7 +27,8 @@ import numpy as np
 
 from hotrod_nlp.ident.models import DEAD_TIME, Model
 
-__all__ = ["MAX_SUBSTEPS", "rk4_piece", "substeps_for", "delayed_inputs", "simulate_output", "clear_simulators"]
+__all__ = ["MAX_SUBSTEPS", "SIMULATE_CHUNK", "rk4_piece", "substeps_for", "delayed_inputs", "simulate_output",
+           "output_in_chunks", "clear_simulators"]
 
 #: Largest number of RK4 steps per piece (a lag shorter than h/4 is dead time to the data).
 MAX_SUBSTEPS = 8
@@ -171,12 +172,20 @@ def simulate_output(model: Model, params, cv, h: float, substeps: int, level: fl
     for j, (before, at, t) in enumerate(zip(_chunks(u_before, count), _chunks(u_at, count),
                                             _chunks(h * np.arange(n - 1), count))):
         X[:, j * C + 1: (j + 1) * C + 1] = np.array(sim(X[:, j * C], *shared, before, at, t, step))
-    X = X[:, :n]
+    return output_in_chunks(y, X[:, :n], shared[0])
+
+
+def output_in_chunks(y_map: ca.Function, X: np.ndarray, p_repeated) -> np.ndarray:
+    """The output map ``y_map`` (a map of the model's ``y`` over C columns) at every column of ``X``,
+    C at a time, the last chunk padded with its last column; ``p_repeated`` the parameters repeated
+    C times.  The same numbers as one map over every column, which costs O(N) to build."""
+    C = y_map.size2_in(0)
+    n = X.shape[1]
     out = np.empty(n)
     for j in range(0, n, C):
         piece = X[:, j: j + C]
         width = piece.shape[1]
         if width < C:
             piece = np.pad(piece, ((0, 0), (0, C - width)), mode="edge")
-        out[j: j + width] = np.array(y(piece, shared[0])).ravel()[:width]
+        out[j: j + width] = np.array(y_map(piece, p_repeated)).ravel()[:width]
     return out

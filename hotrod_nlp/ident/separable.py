@@ -383,6 +383,10 @@ class SeparableNLP:
         Gauss-Newton matrix :math:`2 \sum_e E_e^\top J_e^\top J_e E_e` of the objective's residual
         elements, without the constraints' curvature (Bock 1983; positive semidefinite, and
         exact at a zero-residual optimum).
+    extra_jacobians : sequence of Element, optional
+        Elements outside the NLP whose Jacobian blocks its owner assembles with
+        :meth:`stack_and_jacobian` (the covariance's residuals): their Jacobian kernels are among
+        :meth:`kernels`, so ``compile_kernels`` may compile them too.
     pairs : sequence of HessianPair, optional
         Objective and constraint elements whose Hessian blocks are one block computed from one
         evaluation (:class:`HessianPair`); exact Hessian only.
@@ -395,12 +399,13 @@ class SeparableNLP:
     """
 
     def __init__(self, n_var: int, n_par: int, objective: list, constraints: list, hessian: str = "exact",
-                 compile_kernels=None, pairs: tuple = ()):
+                 compile_kernels=None, pairs: tuple = (), extra_jacobians: tuple = ()):
         if hessian not in ("exact", "gauss-newton"):
             raise ValueError(f"unknown Hessian {hessian!r}")
         self.hessian = hessian
         # the Gauss-Newton Hessian has no constraint blocks to share a chain with
         self.pairs = tuple(pairs) if hessian == "exact" else ()
+        self.extra_jacobians = tuple(extra_jacobians)
         for pair in self.pairs:
             pair.check()
         self.n_var, self.n_par = n_var, n_par
@@ -426,11 +431,11 @@ class SeparableNLP:
                                     ["x", "p", "lam_f", "lam_g"], ["triu_hess_gamma_x_x"])
 
     def kernels(self) -> list:
-        """Every :class:`Kernel` of this NLP: each element's values, each constraint element's Jacobian
-        block and the Hessian blocks -- each element's, or, for a :class:`HessianPair`, the pair's one
+        """Every :class:`Kernel` of this NLP: each element's values, each constraint element's (and each
+        extra element's) Jacobian block and the Hessian blocks -- each element's, or, for a :class:`HessianPair`, the pair's one
         block (in the order the NLP is assembled)."""
         out = [Kernel(e, "value", lambda e=e: e.function) for e in self.objective + self.constraints]
-        out += [Kernel(e, "jacobian", lambda e=e: _jacobian_kernel(e)) for e in self.constraints]
+        out += [Kernel(e, "jacobian", lambda e=e: _jacobian_kernel(e)) for e in self.constraints + list(self.extra_jacobians)]
         gauss_newton = self.hessian == "gauss-newton"
         out += [Kernel(e, "hessian", lambda e=e: _hessian_kernel(e, gauss_newton), self.hessian)
                 for e in self._hessian_elements()]
@@ -446,7 +451,7 @@ class SeparableNLP:
 
     def _kernel(self, e: Element, kind: str) -> ca.Function:
         """The function that evaluates ``e``'s kernel ``kind``: this NLP's (perhaps compiled), or, for an
-        element that is not part of it (the covariance's residuals), the SX kernel derived here."""
+        element that is not part of it, the SX kernel derived here."""
         found = self._kernels.get((id(e), kind))
         if found is not None:
             return found

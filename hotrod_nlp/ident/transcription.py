@@ -73,7 +73,7 @@ import numpy as np
 
 from hotrod_nlp.errors import OptionError
 from hotrod_nlp.ident import kernels
-from hotrod_nlp.ident.integrate import delayed_inputs, rk4_piece
+from hotrod_nlp.ident.integrate import delayed_inputs, output_in_chunks, rk4_piece
 from hotrod_nlp.ident.models import Model
 from hotrod_nlp.ident.separable import Element, HessianPair, SeparableNLP, release_free_memory
 
@@ -108,6 +108,10 @@ PROBLEM_CACHE_SAMPLES = 400_000
 #: Sample intervals per piece of :meth:`ShootingProblem.simulate_states` (its working memory is the
 #: piece's, not the record's; the steps and their order are the same).
 SIMULATE_CHUNK = 8192
+
+
+#: Samples per call of :meth:`ShootingProblem.output`'s map (the same numbers as one map over all).
+OUTPUT_CHUNK = 1024
 
 
 #: Most element-function sets kept across NLP builds (:meth:`ShootingProblem._element_functions`), the
@@ -270,6 +274,7 @@ class ShootingProblem:
         self.np = len(model.parameters)
         self._solvers: dict[tuple, ca.Function] = {}
         self._sim_cache: dict[int, ca.Function] = {}
+        self._output_map = None
         t_build = _time.perf_counter()
         self._build_interval()
         self._build_nlp()
@@ -696,7 +701,7 @@ class ShootingProblem:
         hook = kernels.kernel_compiler(n)
         pairs = () if self.n_load or self.hessian != "exact" else self._hessian_pairs(objectives, continuity)
         self._nlp = SeparableNLP(self.n_w, self.n_P, objectives, constraints, self.hessian, compile_kernels=hook,
-                                 pairs=pairs)
+                                 pairs=pairs, extra_jacobians=self._residual_elements_gn)
         self.compiled_kernels = 0 if hook is None else hook.compiled
         # the equality constraints of the Gauss-Newton covariance (gauss_newton_jacobians)
         self._equalities = constraints[: (1 if self.n_ic else 0) + len(continuity)]
@@ -793,8 +798,12 @@ class ShootingProblem:
         return np.hstack(pieces)
 
     def output(self, X, params_vec):
-        """The model's PV for every column of states ``X``."""
-        return np.array(self.y_fn.map(X.shape[1])(X, ca.repmat(params_vec, 1, X.shape[1]))).ravel()
+        """The model's PV for every column of states ``X`` (:func:`~hotrod_nlp.ident.integrate.output_in_chunks`:
+        the output map over :data:`OUTPUT_CHUNK` columns at a time, built once per problem; a map over
+        all N columns costs O(N) to build, 80 ms at N = 86 400)."""
+        if self._output_map is None:
+            self._output_map = self.y_fn.map(OUTPUT_CHUNK)
+        return output_in_chunks(self._output_map, np.asarray(X, float), ca.repmat(params_vec, 1, OUTPUT_CHUNK))
 
     def steady_state(self, u, params_vec, guess):
         """Solve rhs(x, u, p) = 0 by Newton's method from ``guess`` (works for every model here).
