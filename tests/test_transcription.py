@@ -90,3 +90,21 @@ def test_a_fit_after_its_solvers_are_released_is_the_same_fit(hotrod_log, monkey
     again = shooting.fit(hotrod_log)    # rebuilds them
     for r in (released, again):
         assert r.params == before.params and r.stderr == before.stderr and r.mse == before.mse
+
+
+@pytest.mark.parametrize("model", [SOPDT, AMBIENT_DRIFT], ids=lambda m: m.name)
+def test_simulate_states_on_the_affine_map_is_the_rk4_simulation(model):
+    """simulate_states runs an affine model as the recursion on its coefficients (srivc.state_scan);
+    the truth is the same simulation by the RK4 map, sample by sample (the path non-affine models take),
+    over more than one piece of SIMULATE_CHUNK samples."""
+    n = transcription.SIMULATE_CHUNK + 700
+    rng = np.random.default_rng(5)
+    cv = np.repeat(rng.uniform(10, 70, n // 300 + 1), 300)[:n]
+    prob = _problem(model, n)
+    p = np.array([3.0, 170.0, 40.0, 76.0] + ([0.002] if model is AMBIENT_DRIFT else []))
+    x0 = np.full(2, 3.0 * cv[0] + 76.0)
+    fast = prob.simulate_states(x0, p, 0.3, cv, 20, 1.0, t0=50.0)
+    prob._affine = None   # the RK4 path
+    slow = prob.simulate_states(x0, p, 0.3, cv, 20, 1.0, t0=50.0)
+    # the same map evaluated in another order: rounding only (states ~100-300 °F)
+    np.testing.assert_allclose(fast, slow, rtol=0, atol=1e-9)

@@ -76,6 +76,7 @@ from hotrod_nlp.ident import kernels
 from hotrod_nlp.ident.integrate import delayed_inputs, output_in_chunks, rk4_piece
 from hotrod_nlp.ident.models import Model
 from hotrod_nlp.ident.separable import Element, HessianPair, SeparableNLP, release_free_memory
+from hotrod_nlp.ident.srivc import state_scan
 
 __all__ = ["HOLDS", "INITIAL_CONDITIONS", "HESSIANS", "DEFAULT_MAX_ITER", "AFFINE_MIN_STEPS", "PROBLEM_CACHE_SIZE", "PROBLEM_CACHE_SAMPLES",
            "ShootingProblem", "ProblemKey", "ProblemCache", "problem_cache", "get_problem", "cached_problems"]
@@ -782,17 +783,28 @@ class ShootingProblem:
 
         Run in pieces of :data:`SIMULATE_CHUNK` intervals, each from the last state of the one before:
         the same steps in the same order (the same numbers), with working memory bounded by the piece
-        (at N = 2e5: 193 -> 17 MB transient, 1.12 -> 0.30 s CPU)."""
+        (at N = 2e5: 193 -> 17 MB transient, 1.12 -> 0.30 s CPU).  An affine map runs as the
+        recursion on its coefficients (30x faster at N = 86 400; the same map to round-off)."""
         n = len(cv)
         u_before, u_at, u_after = delayed_inputs(cv, m)
         t_start = t0 + h * np.arange(n - 1)
         x = np.reshape(np.asarray(x0, float), (-1, 1))
         pieces = [x]
+        if self._affine is not None:
+            # an affine map (module docstring, "The chain of a linear model"): x_k+1 = M x_k + N v_k + c
+            # as one compiled recursion per piece (srivc.state_scan), the same map to round-off
+            M, N, c = (np.array(v, float) for v in self._affine(params_vec, phi, h))
         for s in range(0, n - 1, SIMULATE_CHUNK):
             e = min(s + SIMULATE_CHUNK, n - 1)
-            Xs = np.array(self.simulator(e - s + 1)(x, ca.repmat(params_vec, 1, e - s), ca.repmat(phi, 1, e - s),
-                                                    u_before[None, s:e], u_at[None, s:e], u_after[None, s:e],
-                                                    t_start[None, s:e], ca.repmat(h, 1, e - s)))
+            if self._affine is not None:
+                drive = np.empty((x.shape[0], e - s + 1))
+                drive[:, :1] = x
+                drive[:, 1:] = N @ np.vstack([u_before[s:e], u_at[s:e], u_after[s:e], t_start[s:e]]) + c
+                Xs = state_scan(M, drive)[:, 1:]
+            else:
+                Xs = np.array(self.simulator(e - s + 1)(x, ca.repmat(params_vec, 1, e - s), ca.repmat(phi, 1, e - s),
+                                                        u_before[None, s:e], u_at[None, s:e], u_after[None, s:e],
+                                                        t_start[None, s:e], ca.repmat(h, 1, e - s)))
             pieces.append(Xs)
             x = Xs[:, -1:]
         return np.hstack(pieces)
