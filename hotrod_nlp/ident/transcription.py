@@ -704,9 +704,7 @@ class ShootingProblem:
         self._nlp = SeparableNLP(self.n_w, self.n_P, objectives, constraints, self.hessian, compile_kernels=hook,
                                  pairs=pairs, extra_jacobians=self._residual_elements_gn)
         self.compiled_kernels = 0 if hook is None else hook.compiled
-        # the equality constraints of the Gauss-Newton covariance (gauss_newton_jacobians)
-        self._equalities = constraints[: (1 if self.n_ic else 0) + len(continuity)]
-        self._jac_fns = None
+        self._jac_fns = None   # the covariance's residual Jacobian (gauss_newton_jacobians)
         if self.node_spacing > 1:
             self._trajectory_fn = ca.Function("trajectory", [self._nlp.w, self._nlp.P], [self._trajectory()])
 
@@ -743,16 +741,16 @@ class ShootingProblem:
 
     def gauss_newton_jacobians(self, w, P):
         """Sparse Jacobians, at decision vector ``w`` and NLP parameters ``P``, of the equality
-        constraints and of the weighted residuals (PV units), with respect to ``w``."""
+        constraints and of the weighted residuals (PV units), with respect to ``w``.
+
+        The equalities' are the first :attr:`n_eq` rows of the NLP's own constraint Jacobian (the
+        same assembly, so the same numbers); the residuals' function is built on first use: a fit
+        whose result is never made (ic="auto"'s free fit when the steady start stands) never builds it."""
+        Jg = self._nlp.jac_g(w, P)[1][:self.n_eq, :]
         if self._jac_fns is None:
-            # built on first use: a fit whose result is never made (ic="auto"'s free fit when the steady
-            # start stands) never builds them
             _, jac_r = self._nlp.stack_and_jacobian(self._residual_elements_gn, self.n)
-            _, jac_eq = self._nlp.stack_and_jacobian(self._equalities, self.n_eq)
-            # two functions, called one after the other: their working vectors are never held together
-            self._jac_fns = (ca.Function("jacobian_equalities", [self._nlp.w, self._nlp.P], [jac_eq]),
-                             ca.Function("jacobian_residuals", [self._nlp.w, self._nlp.P], [jac_r]))
-        return tuple(function(w, P) for function in self._jac_fns)
+            self._jac_fns = ca.Function("jacobian_residuals", [self._nlp.w, self._nlp.P], [jac_r])
+        return Jg, self._jac_fns(w, P)
 
     # -- data -> NLP parameters ---------------------------------------------------------------------
     def delayed_cv(self, cv: np.ndarray, m: int) -> np.ndarray:
