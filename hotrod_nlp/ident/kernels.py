@@ -18,7 +18,8 @@ When (``HOTROD_FIT_KERNELS`` in the environment):
 
 * ``auto`` (the default): a library in the cache (:mod:`hotrod_nlp.compiled`) is used at any record
   length.  A fit of at least :data:`BACKGROUND_MIN_SAMPLES` samples that finds none starts its
-  compile in the background (a detached ``cc``: about 25 s for the SOPDT's kernels) and evaluates in
+  compile in the background (a detached ``cc``: about 5 s for the SOPDT's kernels, 10-15 s for a
+  model without an affine map) and evaluates in
   the virtual machine meanwhile; later fits of the same shape, in this process or another, use it.
   Shorter records never start a compile: their whole fit costs less than the compile.
 * ``now``: compile in the foreground when the library is missing (benchmarks; tests).
@@ -63,7 +64,7 @@ MODES = ("auto", "now", "off")
 MIN_INSTANCES = 32
 #: Fewest samples for which ``auto`` starts a background compile (a day of 10 s data is 8 640): a fit
 #: of 20 000 samples spends about 1.5 s evaluating kernels in the virtual machine, so the compile
-#: (about 25 s of one core) pays back within a few fits of that shape.
+#: (5-15 s of one core) pays back within a few fits of that shape.
 BACKGROUND_MIN_SAMPLES = 20_000
 #: Flags: ``-O1`` is 3.4x faster than the virtual machine on the Hot Rod's Hessian kernel, ``-O2`` no
 #: faster and slower to compile, ``-O0`` 1.3x; IEEE-exact (no reassociation, no fused multiply-add).
