@@ -172,6 +172,8 @@ def simulate_output(model: Model, params, cv, h: float, substeps: int, level: fl
     for j, (before, at, t) in enumerate(zip(_chunks(u_before, count), _chunks(u_at, count),
                                             _chunks(h * np.arange(n - 1), count))):
         X[:, j * C + 1: (j + 1) * C + 1] = np.array(sim(X[:, j * C], *shared, before, at, t, step))
+    if model.output is None:
+        return X[-1, :n].copy()   # the PV is the last state (Model.y): the same numbers, no map
     return output_in_chunks(y, X[:, :n], shared[0])
 
 

@@ -276,6 +276,7 @@ class ShootingProblem:
         self._solvers: dict[tuple, ca.Function] = {}
         self._sim_cache: dict[int, ca.Function] = {}
         self._output_map = None
+        self._newton = None
         t_build = _time.perf_counter()
         self._build_interval()
         self._build_nlp()
@@ -811,6 +812,8 @@ class ShootingProblem:
         """The model's PV for every column of states ``X`` (:func:`~hotrod_nlp.ident.integrate.output_in_chunks`:
         the output map over :data:`OUTPUT_CHUNK` columns at a time, built once per problem; a map over
         all N columns costs O(N) to build, 80 ms at N = 86 400)."""
+        if self.model.output is None:
+            return np.array(X[-1], float)   # the PV is the last state (Model.y): the same numbers, no map
         if self._output_map is None:
             self._output_map = self.y_fn.map(OUTPUT_CHUNK)
         return output_in_chunks(self._output_map, np.asarray(X, float), ca.repmat(params_vec, 1, OUTPUT_CHUNK))
@@ -820,14 +823,17 @@ class ShootingProblem:
 
         For an integrating model: the steady drift (every state at the last one's rate) with the
         PV level kept at ``guess[-1]``."""
-        x = ca.SX.sym("x", self.nx)
-        r = self.rhs_fn(x, u, params_vec, 0.0)
-        if self.model.integrating:
-            r = ca.vertcat(r[:-1] - r[-1], x[-1] - float(np.ravel(guess)[-1]))
-        newton = ca.Function("newton", [x], [r, ca.jacobian(r, x)])
+        if self._newton is None:
+            # built once per problem, the CV, parameters and PV level as inputs
+            x, u_s, p_s, level = ca.SX.sym("x", self.nx), ca.SX.sym("u"), ca.SX.sym("p", self.np), ca.SX.sym("level")
+            r = self.rhs_fn(x, u_s, p_s, 0.0)
+            if self.model.integrating:
+                r = ca.vertcat(r[:-1] - r[-1], x[-1] - level)
+            self._newton = ca.Function("newton", [x, u_s, p_s, level], [r, ca.jacobian(r, x)])
         xk = np.array(guess, dtype=float).reshape(-1)
+        level = float(np.ravel(guess)[-1])
         for _ in range(STEADY_STATE_ITERATIONS):
-            res, jac = newton(xk)
+            res, jac = self._newton(xk, u, params_vec, level)
             res, jac = np.array(res).ravel(), np.array(jac)
             try:
                 step = np.linalg.solve(jac, -res)
