@@ -91,9 +91,30 @@ def _name(i: int) -> str:
     return f"hotrod_fit_k{i}"
 
 
+#: Most kernel sets whose fingerprint is kept (the oldest dropped first): as many as the element
+#: functions kept (transcription.ELEMENT_FUNCTIONS_KEPT).
+FINGERPRINTS_KEPT = 64
+# (kind, recipe, sizes, id(function), id(residual)) of each kernel -> (the functions, the key): the
+# steady and free NLPs of one log share their interval kernels, so the second pays no serialisation
+_FINGERPRINTS: dict = {}
+
+
 def _fingerprint(kernels) -> str:
     """The cache key of ``kernels`` (module docstring): what determines their generated C -- without
-    deriving the derivative kernels (a cached library then never needs them)."""
+    deriving the derivative kernels (a cached library then never needs them).  Kept per set of
+    element functions (their serialisation is most of the cost: 5-10 ms per Hot Rod NLP)."""
+    identity = tuple((k.kind, k.recipe, k.sizes(), id(k.element.function), id(k.element.residual)) for k in kernels)
+    found = _FINGERPRINTS.get(identity)
+    if found is None:
+        held = tuple((k.element.function, k.element.residual) for k in kernels)   # their ids stay theirs
+        found = _FINGERPRINTS[identity] = (held, _digest(kernels))
+        while len(_FINGERPRINTS) > FINGERPRINTS_KEPT:
+            _FINGERPRINTS.pop(next(iter(_FINGERPRINTS)))
+    return found[1]
+
+
+def _digest(kernels) -> str:
+    """:func:`_fingerprint`'s hash of ``kernels``."""
     digest = hashlib.sha256()
     digest.update(ca.__version__.encode())
     digest.update(inspect.getsource(separable._derive_jacobian).encode())
@@ -120,6 +141,20 @@ def _source(kernels) -> str:
         if k.kind == "value":
             gen.add(renamed.reverse(1))
     return gen.dump()
+
+
+class _CheckPoints:
+    """Deterministic check points in [0.5, 1.5) for :func:`_agrees` (the fractional parts of multiples
+    of the golden ratio; ``numpy.random`` would cost its import, 8 ms, in every ``hotrod fit``)."""
+
+    def __init__(self):
+        self.count = 0
+
+    def uniform(self, low: float, high: float, shape) -> np.ndarray:
+        count = int(np.prod(shape))
+        k = self.count + 1 + np.arange(count)
+        self.count += count
+        return (low + (high - low) * np.modf(k * 0.6180339887498949)[0]).reshape(shape)
 
 
 def _agrees(external: ca.Function, reference: ca.Function, rng) -> bool:
@@ -154,7 +189,7 @@ def _load(path, kernels) -> list | None:
     Value kernels are evaluated beside their SX functions; derivative kernels are checked for their
     sizes only (deriving them to compare would cost what the cache saves; the library's name already
     hashes what they are derived from)."""
-    rng = np.random.default_rng(20261215)
+    rng = _CheckPoints()
     out = []
     for i, k in enumerate(kernels):
         try:
