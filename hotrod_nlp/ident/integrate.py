@@ -27,8 +27,7 @@ import numpy as np
 
 from hotrod_nlp.ident.models import DEAD_TIME, Model
 
-__all__ = ["MAX_SUBSTEPS", "SIMULATE_CHUNK", "rk4_piece", "substeps_for", "delayed_inputs", "simulate_output",
-           "output_in_chunks", "clear_simulators"]
+__all__ = ["MAX_SUBSTEPS", "rk4_piece", "substeps_for", "delayed_inputs", "simulate_output", "clear_simulators"]
 
 #: Largest number of RK4 steps per piece (a lag shorter than h/4 is dead time to the data).
 MAX_SUBSTEPS = 8
@@ -114,28 +113,14 @@ def _step_functions(model: Model, substeps: int):
     return _SIMULATORS[key]
 
 
-#: Sample intervals per call of the simulator's accumulated map: built once per model and step count
-#: (building a map costs in proportion to its length, 10-15 ms at 1318), every record runs it chunk by
-#: chunk, the last chunk padded with its last input (those steps are discarded).
-SIMULATE_CHUNK = 1024
-
-
-def _simulator(model: Model, substeps: int):
-    """The ZOH interval map of ``model`` accumulated over :data:`SIMULATE_CHUNK` intervals, its
-    steady-state Newton system and its output map over as many samples; cached per (model,
-    substeps).  Costs no NLP build."""
-    key = (model, substeps, SIMULATE_CHUNK)
+def _simulator(model: Model, n: int, substeps: int):
+    """The ZOH interval map of ``model`` accumulated over ``n - 1`` intervals, its steady-state
+    Newton system and its output map; cached per (model, n, substeps).  Costs no NLP build."""
+    key = (model, n, substeps)
     if key not in _SIMULATORS:
         F, newton, y = _step_functions(model, substeps)
-        _SIMULATORS[key] = (F.mapaccum("sim", SIMULATE_CHUNK), newton, y.map(SIMULATE_CHUNK))
+        _SIMULATORS[key] = (F.mapaccum("sim", n - 1), newton, y.map(n))
     return _SIMULATORS[key]
-
-
-def _chunks(values: np.ndarray, count: int):
-    """``values`` in pieces of :data:`SIMULATE_CHUNK` (``count`` of them), the last padded with its last
-    value, as (1, chunk) rows."""
-    padded = np.pad(values, (0, count * SIMULATE_CHUNK - values.size), mode="edge")
-    return padded.reshape(count, 1, SIMULATE_CHUNK)
 
 
 def simulate_output(model: Model, params, cv, h: float, substeps: int, level: float = 0.0) -> np.ndarray:
@@ -147,7 +132,7 @@ def simulate_output(model: Model, params, cv, h: float, substeps: int, level: fl
     ``level``.
     """
     n = len(cv)
-    sim, newton, y = _simulator(model, substeps)
+    sim, newton, y = _simulator(model, n, substeps)
     pvec = np.array([params[k] for k in model.parameter_names], float)
     delay = params[DEAD_TIME] / h
     m = int(math.floor(delay + 1e-12))
@@ -162,32 +147,11 @@ def simulate_output(model: Model, params, cv, h: float, substeps: int, level: fl
         x = x + step
         if np.max(np.abs(step)) < _NEWTON_TOLERANCE * (1 + np.max(np.abs(x))):
             break
+    k = np.arange(n - 1)
     u_before, u_at, _ = delayed_inputs(cv, m)
-    C = SIMULATE_CHUNK
-    count = -(-(n - 1) // C)
-    shared = (ca.repmat(pvec, 1, C), ca.repmat(phi, 1, C))
-    step = ca.repmat(h, 1, C)
-    X = np.empty((x.size, count * C + 1))
-    X[:, 0] = x
-    for j, (before, at, t) in enumerate(zip(_chunks(u_before, count), _chunks(u_at, count),
-                                            _chunks(h * np.arange(n - 1), count))):
-        X[:, j * C + 1: (j + 1) * C + 1] = np.array(sim(X[:, j * C], *shared, before, at, t, step))
+    X = sim(x, ca.repmat(pvec, 1, n - 1), ca.repmat(phi, 1, n - 1), u_before[None, :],
+            u_at[None, :], (h * k)[None, :], ca.repmat(h, 1, n - 1))
+    X = np.hstack([x.reshape(-1, 1), np.array(X)])
     if model.output is None:
-        return X[-1, :n].copy()   # the PV is the last state (Model.y): the same numbers, no map
-    return output_in_chunks(y, X[:, :n], shared[0])
-
-
-def output_in_chunks(y_map: ca.Function, X: np.ndarray, p_repeated) -> np.ndarray:
-    """The output map ``y_map`` (a map of the model's ``y`` over C columns) at every column of ``X``,
-    C at a time, the last chunk padded with its last column; ``p_repeated`` the parameters repeated
-    C times.  The same numbers as one map over every column, which costs O(N) to build."""
-    C = y_map.size2_in(0)
-    n = X.shape[1]
-    out = np.empty(n)
-    for j in range(0, n, C):
-        piece = X[:, j: j + C]
-        width = piece.shape[1]
-        if width < C:
-            piece = np.pad(piece, ((0, 0), (0, C - width)), mode="edge")
-        out[j: j + width] = np.array(y_map(piece, p_repeated)).ravel()[:width]
-    return out
+        return X[-1].copy()   # the PV is the last state (Model.y): the same numbers, no output map
+    return np.array(y(X, ca.repmat(pvec, 1, n))).ravel()

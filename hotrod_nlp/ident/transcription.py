@@ -73,7 +73,7 @@ import numpy as np
 
 from hotrod_nlp.errors import OptionError
 from hotrod_nlp.ident import kernels
-from hotrod_nlp.ident.integrate import delayed_inputs, output_in_chunks, rk4_piece
+from hotrod_nlp.ident.integrate import delayed_inputs, rk4_piece
 from hotrod_nlp.ident.models import Model
 from hotrod_nlp.ident.separable import Element, HessianPair, SeparableNLP, release_free_memory
 from hotrod_nlp.ident.srivc import state_scan
@@ -109,10 +109,6 @@ PROBLEM_CACHE_SAMPLES = 400_000
 #: Sample intervals per piece of :meth:`ShootingProblem.simulate_states` (its working memory is the
 #: piece's, not the record's; the steps and their order are the same).
 SIMULATE_CHUNK = 8192
-
-
-#: Samples per call of :meth:`ShootingProblem.output`'s map (the same numbers as one map over all).
-OUTPUT_CHUNK = 1024
 
 
 #: Most element-function sets kept across NLP builds (:meth:`ShootingProblem._element_functions`), the
@@ -275,7 +271,6 @@ class ShootingProblem:
         self.np = len(model.parameters)
         self._solvers: dict[tuple, ca.Function] = {}
         self._sim_cache: dict[int, ca.Function] = {}
-        self._output_map = None
         self._newton = None
         t_build = _time.perf_counter()
         self._build_interval()
@@ -809,14 +804,10 @@ class ShootingProblem:
         return np.hstack(pieces)
 
     def output(self, X, params_vec):
-        """The model's PV for every column of states ``X`` (:func:`~hotrod_nlp.ident.integrate.output_in_chunks`:
-        the output map over :data:`OUTPUT_CHUNK` columns at a time, built once per problem; a map over
-        all N columns costs O(N) to build, 80 ms at N = 86 400)."""
+        """The model's PV for every column of states ``X``."""
         if self.model.output is None:
             return np.array(X[-1], float)   # the PV is the last state (Model.y): the same numbers, no map
-        if self._output_map is None:
-            self._output_map = self.y_fn.map(OUTPUT_CHUNK)
-        return output_in_chunks(self._output_map, np.asarray(X, float), ca.repmat(params_vec, 1, OUTPUT_CHUNK))
+        return np.array(self.y_fn.map(X.shape[1])(X, ca.repmat(params_vec, 1, X.shape[1]))).ravel()
 
     def steady_state(self, u, params_vec, guess):
         """Solve rhs(x, u, p) = 0 by Newton's method from ``guess`` (works for every model here).
