@@ -969,7 +969,7 @@ def _fit_fixed_ic(log, model, *, start, hold, ic, weights, substeps, max_delay_s
 class _PendingFit:
     """A solved fit whose :class:`FitResult` is made on request (``ic="auto"``'s free fit: the F test
     needs only its residuals, and its covariance -- the largest memory of a long record's fit, and a
-    tenth of its time -- is wanted only when the free start is chosen)."""
+    fifth of its time at 86 400 samples -- is wanted only when the free start is chosen)."""
 
     success: bool
     residuals: np.ndarray       # in the log's PV units, as FitResult.residuals
