@@ -1,4 +1,4 @@
-"""The interval map's affine form (transcription.affine_coefficients) and where the NLP uses it.
+"""Where the NLP uses the interval map's affine form (integrate.affine_coefficients).
 
 The truth is the RK4 interval map itself (``ShootingProblem.F``, two RK4 pieces split at the delayed
 switch), evaluated at random points: the coefficients are its symbolic Jacobians, another
@@ -11,10 +11,9 @@ import numpy as np
 import pytest
 
 from hotrod_nlp.diagnosis.causes.ambient_drift import AMBIENT_DRIFT
-from hotrod_nlp.diagnosis.causes.extra_lag import CAUSE as EXTRA_LAG
 from hotrod_nlp.diagnosis.causes.nonlinear_loss import CAUSE as NONLINEAR_LOSS
 from hotrod_nlp.ident import shooting, transcription
-from hotrod_nlp.ident.models import FOPDT, SOPDT
+from hotrod_nlp.ident.models import SOPDT
 from hotrod_nlp.io import log_from_arrays
 
 
@@ -22,34 +21,10 @@ def _problem(model, n=40, **options):
     return transcription.ShootingProblem(model, n, **options)
 
 
-def _random_point(rng, prob):
-    """A point of the map's domain: states, parameters near 1-200, fraction, three inputs, time, h."""
-    x = rng.uniform(50, 150, prob.nx)
-    p = rng.uniform(1, 200, prob.np)
-    return x, p, rng.uniform(0, 1), rng.uniform(0, 100, 3), rng.uniform(0, 1000), rng.uniform(0.5, 2)
-
-
-@pytest.mark.parametrize("model", [SOPDT, FOPDT, EXTRA_LAG.model, AMBIENT_DRIFT], ids=lambda m: m.name)
-@pytest.mark.parametrize("hold", ["zoh", "linear"])
-def test_affine_coefficients_reproduce_the_rk4_map(model, hold):
-    prob = _problem(model, hold=hold)
-    affine = transcription.affine_coefficients(prob.F, (model, hold, prob.substeps))
-    assert affine is not None   # a linear lag model (ambient_drift: affine in t as well)
-    rng = np.random.default_rng(7)
-    for _ in range(5):
-        x, p, fraction, u, t, h = _random_point(rng, prob)
-        M, N, c = (np.array(v) for v in affine(p, fraction, h))
-        expected = np.array(prob.F(x, p, fraction, u[0], u[1], u[2], t, h)).ravel()
-        # the same affine map evaluated in another order: rounding only (states 50-150)
-        np.testing.assert_allclose(M @ x + N @ np.append(u, t) + c.ravel(), expected, rtol=0, atol=1e-10)
-
-
-def test_a_map_not_affine_in_the_state_has_no_affine_form():
-    """nonlinear_loss's loss is quadratic in the heater state: it keeps the RK4 chain."""
-    model = NONLINEAR_LOSS.model
-    prob = _problem(model)
-    assert transcription.affine_coefficients(prob.F, (model, prob.hold, prob.substeps)) is None
-    assert prob._affine is None
+def test_a_map_not_affine_in_the_state_keeps_the_rk4_chain():
+    """nonlinear_loss's loss is quadratic in the heater state: no affine form (tests/test_integrate.py)."""
+    assert _problem(NONLINEAR_LOSS.model)._affine is None
+    assert _problem(SOPDT)._affine is not None
 
 
 @pytest.mark.parametrize("model", [SOPDT, AMBIENT_DRIFT, NONLINEAR_LOSS.model], ids=lambda m: m.name)

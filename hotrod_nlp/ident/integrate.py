@@ -26,8 +26,10 @@ import casadi as ca
 import numpy as np
 
 from hotrod_nlp.ident.models import DEAD_TIME, Model
+from hotrod_nlp.ident.srivc import state_scan
 
-__all__ = ["MAX_SUBSTEPS", "rk4_piece", "substeps_for", "delayed_inputs", "simulate_output", "clear_simulators"]
+__all__ = ["MAX_SUBSTEPS", "rk4_piece", "substeps_for", "delayed_inputs", "affine_coefficients", "simulate_output",
+           "clear_simulators"]
 
 #: Largest number of RK4 steps per piece (a lag shorter than h/4 is dead time to the data).
 MAX_SUBSTEPS = 8
@@ -82,12 +84,41 @@ def delayed_inputs(cv, m: int):
     return at(k - m - 1), at(k - m), at(k - m + 1)
 
 
+# (key, inputs) -> the affine map's coefficient function, or None (not affine).
+_AFFINE_MAPS: dict = {}
+
+
+def affine_coefficients(F: ca.Function, key, inputs: int = 2) -> ca.Function | None:
+    """``(p, fraction, h) -> (M, N, c)`` with ``F(x, p, fraction, u_1 .. u_inputs, t, h) = M x + N (u, t) + c``
+    for every x, u and t, or None where ``F`` is not affine in (x, u, t); once per ``key``.
+
+    ``F`` is an interval map: this module's (``inputs=2``: u_before, u_at) or the transcription's
+    (``inputs=3``: u_before, u_at, u_after).  ``M`` and ``N`` are its symbolic Jacobians (constant
+    in x, u and t, checked structurally), ``c`` its value at x = 0, u = 0, t = 0: exact for an
+    affine map.  A model whose right-hand side is affine in t (a drifting ambient) has an RK4 map
+    affine in t too (its stages are evaluated at t + a h with fixed a)."""
+    if (key, inputs) in _AFFINE_MAPS:
+        return _AFFINE_MAPS[(key, inputs)]
+    nx, npar = F.size1_in(0), F.size1_in(1)
+    x, p, v = ca.SX.sym("x", nx), ca.SX.sym("p", npar), ca.SX.sym("v", inputs + 1)   # v = (u..., t)
+    fraction, h = ca.SX.sym("fraction"), ca.SX.sym("h")
+    x_end = F(x, p, fraction, *ca.vertsplit(v), h)
+    M, N = ca.jacobian(x_end, x), ca.jacobian(x_end, v)
+    moving = ca.vertcat(x, v)
+    affine = not (ca.depends_on(ca.vec(M), moving) or ca.depends_on(ca.vec(N), moving))
+    c = ca.substitute(x_end, moving, ca.DM.zeros(nx + inputs + 1))
+    found = ca.Function("affine_map", [p, fraction, h], [M, N, c]) if affine else None
+    _AFFINE_MAPS[(key, inputs)] = found
+    return found
+
+
 _SIMULATORS: dict = {}
 
 
 def clear_simulators() -> None:
     """Drop the compiled simulators (they are cached per model, length and step count)."""
     _SIMULATORS.clear()
+    _AFFINE_MAPS.clear()
 
 
 def _step_functions(model: Model, substeps: int):
@@ -132,7 +163,7 @@ def simulate_output(model: Model, params, cv, h: float, substeps: int, level: fl
     ``level``.
     """
     n = len(cv)
-    sim, newton, y = _simulator(model, n, substeps)
+    _, newton, y = _step_functions(model, substeps)
     pvec = np.array([params[k] for k in model.parameter_names], float)
     delay = params[DEAD_TIME] / h
     m = int(math.floor(delay + 1e-12))
@@ -149,9 +180,20 @@ def simulate_output(model: Model, params, cv, h: float, substeps: int, level: fl
             break
     k = np.arange(n - 1)
     u_before, u_at, _ = delayed_inputs(cv, m)
-    X = sim(x, ca.repmat(pvec, 1, n - 1), ca.repmat(phi, 1, n - 1), u_before[None, :],
-            u_at[None, :], (h * k)[None, :], ca.repmat(h, 1, n - 1))
-    X = np.hstack([x.reshape(-1, 1), np.array(X)])
+    affine = affine_coefficients(_step_functions(model, substeps)[0], (model, substeps))
+    if affine is not None:
+        # an affine map: x_k+1 = M x_k + N (u_before, u_at, t_k) + c, one compiled recursion (the same
+        # map to round-off, without building an accumulated map for this record length)
+        M, N, c = (np.array(v, float) for v in affine(pvec, phi, h))
+        drive = np.empty((x.size, n))
+        drive[:, 0] = x
+        drive[:, 1:] = N @ np.vstack([u_before, u_at, h * k]) + c
+        X = state_scan(M, drive)
+    else:
+        sim = _simulator(model, n, substeps)[0]
+        X = sim(x, ca.repmat(pvec, 1, n - 1), ca.repmat(phi, 1, n - 1), u_before[None, :],
+                u_at[None, :], (h * k)[None, :], ca.repmat(h, 1, n - 1))
+        X = np.hstack([x.reshape(-1, 1), np.array(X)])
     if model.output is None:
         return X[-1].copy()   # the PV is the last state (Model.y): the same numbers, no output map
-    return np.array(y(X, ca.repmat(pvec, 1, n))).ravel()
+    return np.array(y.map(n)(X, ca.repmat(pvec, 1, n))).ravel()

@@ -73,7 +73,7 @@ import numpy as np
 
 from hotrod_nlp.errors import OptionError
 from hotrod_nlp.ident import kernels
-from hotrod_nlp.ident.integrate import delayed_inputs, rk4_piece
+from hotrod_nlp.ident.integrate import affine_coefficients, delayed_inputs, rk4_piece
 from hotrod_nlp.ident.models import Model
 from hotrod_nlp.ident.separable import Element, HessianPair, SeparableNLP, release_free_memory
 from hotrod_nlp.ident.srivc import state_scan
@@ -126,33 +126,6 @@ _ELEMENT_FUNCTIONS: OrderedDict = OrderedDict()
 #: instructions, and their second derivatives about 3 400 per interval in the Hessian kernel: at one
 #: step an interval costs 3x the plain RK4 map, at four steps as much, at 16 a third (SOPDT).
 AFFINE_MIN_STEPS = 4
-
-
-# (model, hold, substeps) -> the affine map's coefficient function, or None (not affine).
-_AFFINE_MAPS: dict = {}
-
-
-def affine_coefficients(F: ca.Function, key) -> ca.Function | None:
-    """``(p, fraction, h) -> (M, N, c)`` with ``F(x, p, fraction, u_before, u_at, u_after, t, h) = M x + N (u, t) + c``
-    for every x, u and t, or None where ``F`` is not affine in (x, u, t); once per ``key``.
-
-    ``M`` and ``N`` are the symbolic Jacobians of F (constant in x, u and t, checked structurally),
-    ``c`` its value at x = 0, u = 0, t = 0: exact for an affine map.  A model whose right-hand side
-    is affine in t (a drifting ambient) has an RK4 map affine in t too (its stages are evaluated at
-    t + a h with fixed a)."""
-    if key in _AFFINE_MAPS:
-        return _AFFINE_MAPS[key]
-    nx, npar = F.size1_in(0), F.size1_in(1)
-    x, p, v = ca.SX.sym("x", nx), ca.SX.sym("p", npar), ca.SX.sym("v", 4)   # v = (u_before, u_at, u_after, t)
-    fraction, h = ca.SX.sym("fraction"), ca.SX.sym("h")
-    x_end = F(x, p, fraction, v[0], v[1], v[2], v[3], h)
-    M, N = ca.jacobian(x_end, x), ca.jacobian(x_end, v)
-    moving = ca.vertcat(x, v)
-    affine = not (ca.depends_on(ca.vec(M), moving) or ca.depends_on(ca.vec(N), moving))
-    c = ca.substitute(x_end, moving, ca.DM.zeros(nx + 4))
-    found = ca.Function("affine_map", [p, fraction, h], [M, N, c]) if affine else None
-    _AFFINE_MAPS[key] = found
-    return found
 
 
 #: Newton's method for the steady state: at most this many iterations, until the step is below
@@ -301,7 +274,7 @@ class ShootingProblem:
             x_mid = rk4_piece(model.rhs, x, u_start, u_at, pd, tk, first, self.substeps)
             x_end = rk4_piece(model.rhs, x_mid, u_at, u_end, pd, tk + first, second, self.substeps)
         self.F = ca.Function("F", [x, p, phi, u_before, u_at, u_after, tk, h], [x_end])
-        self._affine = affine_coefficients(self.F, (model, self.hold, self.substeps))
+        self._affine = affine_coefficients(self.F, (model, self.hold, self.substeps), inputs=3)
         u0 = ca.SX.sym("u0")
         self.rhs_fn = ca.Function("rhs", [x, u0, p, tk], [ca.vertcat(*model.rhs(ca.vertsplit(x), u0, pd, tk))])
         self.y_fn = ca.Function("y", [x, p], [model.y(ca.vertsplit(x), pd)])
