@@ -47,8 +47,8 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
-__all__ = ["Element", "HessianPair", "Kernel", "SeparableNLP", "release_free_memory", "RELEASE_MIN_VARIABLES", "MAX_SUM_LAYERS",
-           "LAYER_MIN_SHARE"]
+__all__ = ["Element", "HessianPair", "Kernel", "SeparableNLP", "release_free_memory", "RELEASE_MIN_VARIABLES",
+           "MAX_SUM_LAYERS", "LAYER_MIN_SHARE"]
 
 
 @dataclass
@@ -432,10 +432,11 @@ class SeparableNLP:
 
     def kernels(self) -> list:
         """Every :class:`Kernel` of this NLP: each element's values, each constraint element's (and each
-        extra element's) Jacobian block and the Hessian blocks -- each element's, or, for a :class:`HessianPair`, the pair's one
-        block (in the order the NLP is assembled)."""
+        extra element's) Jacobian block and the Hessian blocks -- each element's, or, for a
+        :class:`HessianPair`, the pair's one block (in the order the NLP is assembled)."""
         out = [Kernel(e, "value", lambda e=e: e.function) for e in self.objective + self.constraints]
-        out += [Kernel(e, "jacobian", lambda e=e: _jacobian_kernel(e)) for e in self.constraints + list(self.extra_jacobians)]
+        out += [Kernel(e, "jacobian", lambda e=e: _jacobian_kernel(e))
+                for e in self.constraints + list(self.extra_jacobians)]
         gauss_newton = self.hessian == "gauss-newton"
         out += [Kernel(e, "hessian", lambda e=e: _hessian_kernel(e, gauss_newton), self.hessian)
                 for e in self._hessian_elements()]

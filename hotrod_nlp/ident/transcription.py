@@ -78,8 +78,9 @@ from hotrod_nlp.ident.models import Model
 from hotrod_nlp.ident.separable import Element, HessianPair, SeparableNLP, release_free_memory
 from hotrod_nlp.ident.srivc import state_scan
 
-__all__ = ["HOLDS", "INITIAL_CONDITIONS", "HESSIANS", "DEFAULT_MAX_ITER", "AFFINE_MIN_STEPS", "PROBLEM_CACHE_SIZE", "PROBLEM_CACHE_SAMPLES",
-           "ShootingProblem", "ProblemKey", "ProblemCache", "problem_cache", "get_problem", "cached_problems"]
+__all__ = ["HOLDS", "INITIAL_CONDITIONS", "HESSIANS", "DEFAULT_MAX_ITER", "AFFINE_MIN_STEPS", "PROBLEM_CACHE_SIZE",
+           "PROBLEM_CACHE_SAMPLES", "ShootingProblem", "ProblemKey", "ProblemCache", "problem_cache", "get_problem",
+           "cached_problems"]
 
 
 #: The CV between samples: zero-order hold (as a PLC output) or linear interpolation (``fit(hold=...)``).
