@@ -22,6 +22,10 @@ The two scipy baselines start from the automated ARX's continuous-time start
 (the same start the CasADi fit computes for itself), so all three optimisers
 begin from the same point.  MSE is over every logged sample, each method
 simulating its own model at the full sample rate.
+
+Last, the whole commands of issue 13's targets on the Hot Rod, each as a subprocess
+(:data:`CLI_TARGETS`): ``hotrod fit`` (``--ic auto`` and ``--ic steady``), ``hotrod diagnose`` and
+``hotrod demo``.
 """
 
 from __future__ import annotations
@@ -315,24 +319,37 @@ def transcription_table(n):
     return rows
 
 
-def cli_wall(path, repeats, extra=()):
-    """Wall seconds of ``hotrod fit PATH --json [extra]`` as a subprocess, with a bytecode cache (in a
-    temporary folder: this machine sets PYTHONDONTWRITEBYTECODE, and an installed package has its
-    bytecode), one untimed run first to fill it."""
+def cli_wall(arguments, repeats, fresh_folder=False):
+    """Wall seconds of ``hotrod ARGUMENTS`` as a subprocess, with a bytecode cache (in a temporary
+    folder: this machine sets PYTHONDONTWRITEBYTECODE, and an installed package has its bytecode), one
+    untimed run first to fill it; ``fresh_folder``: each run in an empty temporary folder (``hotrod
+    demo`` writes its report there)."""
     exe = Path(sys.executable).with_name("hotrod")
-    command = [str(exe), "fit", str(path), "--json", *extra]
+    command = [str(exe), *map(str, arguments)]
     seconds, status, tail = [], None, ""
     with tempfile.TemporaryDirectory() as cache:
         env = {k: v for k, v in CALLER_ENVIRONMENT.items() if k != "PYTHONDONTWRITEBYTECODE"}
         env["PYTHONPYCACHEPREFIX"] = cache
-        subprocess.run(command, capture_output=True, text=True, env=env)
-        for _ in range(repeats):
-            began = _clock.perf_counter()
-            done = subprocess.run(command, capture_output=True, text=True, env=env)
-            seconds.append(_clock.perf_counter() - began)
+        for run in range(repeats + 1):
+            with tempfile.TemporaryDirectory() as folder:
+                began = _clock.perf_counter()
+                done = subprocess.run(command, capture_output=True, text=True, env=env,
+                                      cwd=folder if fresh_folder else None)
+                if run:   # the first run fills the bytecode cache
+                    seconds.append(_clock.perf_counter() - began)
             status, tail = done.returncode, (done.stderr or "").strip().splitlines()[-1:] or [""]
-    return dict(command=" ".join(["hotrod", "fit", str(path), "--json", *extra]), median=statistics.median(seconds),
+    return dict(command="hotrod " + " ".join(map(str, arguments)), median=statistics.median(seconds),
                 all=seconds, status=status, stderr=tail[0] if status else "")
+
+
+#: The whole commands timed (issue 13's targets): arguments, the target in seconds, each run in a
+#: fresh folder.
+CLI_TARGETS = (
+    (("fit", HOTROD, "--json"), 0.3, False),
+    (("fit", HOTROD, "--json", "--ic", "steady"), 0.3, False),
+    (("diagnose", HOTROD, "--json"), 1.5, False),
+    (("demo",), 8.0, True),
+)
 
 
 # ----------------------------------------------------------------------------- report
@@ -506,14 +523,16 @@ def main(argv=None) -> int:
     if HOTROD.is_file():
         log_progress("CLI")
         lines += ["## Whole command, interpreter start included", "",
-                  "As a subprocess, with a bytecode cache (one untimed run fills it).  `--ic auto` (the default) "
-                  "makes a second, free-initial-state fit for its F test; `--ic steady` makes one fit.", ""]
-        for extra in ((), ("--ic", "steady")):
-            cli = cli_wall(HOTROD, repeats, extra)
-            verdict = (("met" if cli["median"] <= 0.3 else "NOT met") if cli["status"] == 0
+                  "As a subprocess, with a bytecode cache (one untimed run fills it), the fit's kernels compiled "
+                  "(the cache filled by the rows above, or once by `HOTROD_FIT_KERNELS=now`).  `--ic auto` (the "
+                  "default) makes a second, free-initial-state fit for its F test; `--ic steady` makes one fit; "
+                  "`hotrod demo` runs in an empty folder each time (it writes its report there).", ""]
+        for arguments, target, fresh in CLI_TARGETS:
+            cli = cli_wall(arguments, repeats, fresh)
+            verdict = (("met" if cli["median"] <= target else "NOT met") if cli["status"] == 0
                        else f"FAILED (exit {cli['status']}: {cli['stderr']})")
             lines.append(f"- `{cli['command']}`: median {cli['median']:.3f} s of "
-                         + ", ".join(f"{s:.3f}" for s in cli["all"]) + f" (issue-13 target <= 0.3 s): {verdict}.")
+                         + ", ".join(f"{s:.3f}" for s in cli["all"]) + f" (issue-13 target <= {target:g} s): {verdict}.")
         lines.append("")
 
     lines += [f"Benchmark wall time {(_clock.perf_counter() - began):.0f} s.", ""]
