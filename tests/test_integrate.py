@@ -70,7 +70,7 @@ def test_simulate_output_on_the_affine_map_is_the_rk4_simulation(model):
         params["ambient_rate"] = 0.003
     fast = integrate.simulate_output(model, params, cv, 1.0, 1)
     # the RK4 path by hand: the accumulated map from the same steady start
-    sim, newton, _ = integrate._simulator(model, n, 1)
+    sim, newton = integrate._simulator(model, n, 1), integrate._step_functions(model, 1)[1]
     x = np.full(2, params["ambient"] + params["gain"] * cv[0])
     pvec = np.array([params[k] for k in model.parameter_names])
     for _ in range(30):

@@ -28,8 +28,8 @@ import numpy as np
 from hotrod_nlp.ident.models import DEAD_TIME, Model
 from hotrod_nlp.ident.srivc import state_scan
 
-__all__ = ["MAX_SUBSTEPS", "rk4_piece", "substeps_for", "delayed_inputs", "affine_coefficients", "simulate_output",
-           "clear_simulators"]
+__all__ = ["MAX_SUBSTEPS", "rk4_piece", "substeps_for", "delayed_inputs", "affine_coefficients", "affine_run",
+           "simulate_output", "clear_simulators"]
 
 #: Largest number of RK4 steps per piece (a lag shorter than h/4 is dead time to the data).
 MAX_SUBSTEPS = 8
@@ -144,14 +144,24 @@ def _step_functions(model: Model, substeps: int):
     return _SIMULATORS[key]
 
 
-def _simulator(model: Model, n: int, substeps: int):
-    """The ZOH interval map of ``model`` accumulated over ``n - 1`` intervals, its steady-state
-    Newton system and its output map; cached per (model, n, substeps).  Costs no NLP build."""
+def _simulator(model: Model, n: int, substeps: int) -> ca.Function:
+    """The ZOH interval map of ``model`` accumulated over ``n - 1`` intervals; cached per (model, n,
+    substeps).  Costs no NLP build."""
     key = (model, n, substeps)
     if key not in _SIMULATORS:
-        F, newton, y = _step_functions(model, substeps)
-        _SIMULATORS[key] = (F.mapaccum("sim", n - 1), newton, y.map(n))
+        _SIMULATORS[key] = _step_functions(model, substeps)[0].mapaccum("sim", n - 1)
     return _SIMULATORS[key]
+
+
+def affine_run(coefficients, x0: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """States ``x_0 .. x_K`` (columns) of the affine map ``x_k+1 = M x_k + N v_k + c`` from ``x0``, with
+    ``coefficients = (M, N, c)`` (:func:`affine_coefficients`) and ``v`` one column per step: one
+    compiled recursion (:func:`hotrod_nlp.ident.srivc.state_scan`)."""
+    M, N, c = (np.array(a, float) for a in coefficients)
+    drive = np.empty((M.shape[0], v.shape[1] + 1))
+    drive[:, 0] = np.ravel(x0)
+    drive[:, 1:] = N @ v + c
+    return state_scan(M, drive)
 
 
 def simulate_output(model: Model, params, cv, h: float, substeps: int, level: float = 0.0) -> np.ndarray:
@@ -163,7 +173,7 @@ def simulate_output(model: Model, params, cv, h: float, substeps: int, level: fl
     ``level``.
     """
     n = len(cv)
-    _, newton, y = _step_functions(model, substeps)
+    F, newton, y = _step_functions(model, substeps)
     pvec = np.array([params[k] for k in model.parameter_names], float)
     delay = params[DEAD_TIME] / h
     m = int(math.floor(delay + 1e-12))
@@ -180,18 +190,13 @@ def simulate_output(model: Model, params, cv, h: float, substeps: int, level: fl
             break
     k = np.arange(n - 1)
     u_before, u_at, _ = delayed_inputs(cv, m)
-    affine = affine_coefficients(_step_functions(model, substeps)[0], (model, substeps))
+    affine = affine_coefficients(F, (model, substeps))
     if affine is not None:
-        # an affine map: x_k+1 = M x_k + N (u_before, u_at, t_k) + c, one compiled recursion (the same
-        # map to round-off, without building an accumulated map for this record length)
-        M, N, c = (np.array(v, float) for v in affine(pvec, phi, h))
-        drive = np.empty((x.size, n))
-        drive[:, 0] = x
-        drive[:, 1:] = N @ np.vstack([u_before, u_at, h * k]) + c
-        X = state_scan(M, drive)
+        # an affine map: one compiled recursion on its coefficients (the same map to round-off,
+        # without building an accumulated map for this record length)
+        X = affine_run(affine(pvec, phi, h), x, np.vstack([u_before, u_at, h * k]))
     else:
-        sim = _simulator(model, n, substeps)[0]
-        X = sim(x, ca.repmat(pvec, 1, n - 1), ca.repmat(phi, 1, n - 1), u_before[None, :],
+        X = _simulator(model, n, substeps)(x, ca.repmat(pvec, 1, n - 1), ca.repmat(phi, 1, n - 1), u_before[None, :],
                 u_at[None, :], (h * k)[None, :], ca.repmat(h, 1, n - 1))
         X = np.hstack([x.reshape(-1, 1), np.array(X)])
     if model.output is None:

@@ -1245,7 +1245,7 @@ def _fit_auto_ic(log, model, kwargs, load) -> FitResult:
                 float(np.max(np.abs(free.residuals[mask]), initial=0.0))) or 1.0
     sse_steady = float(np.sum(wts[mask] * (steady.residuals[mask] / scale) ** 2))
     sse_free = float(np.sum(wts[mask] * (free.residuals[mask] / scale) ** 2))
-    steps = 0 if isinstance(free, _PendingFit) or free.load is None else len(free.load.steps)
+    steps = 0 if load is None else len(free.load.steps)   # free is a _PendingFit without a load
     dof = n_fit - (len(model.parameters) + 1 + len(model.states) + steps)
     # the states the free start adds: all of them, but an integrating model's steady-drift start
     # already estimates its PV level (docs/fit.md, "The integrating model")

@@ -73,10 +73,9 @@ import numpy as np
 
 from hotrod_nlp.errors import OptionError
 from hotrod_nlp.ident import kernels
-from hotrod_nlp.ident.integrate import affine_coefficients, delayed_inputs, rk4_piece
+from hotrod_nlp.ident.integrate import affine_coefficients, affine_run, delayed_inputs, rk4_piece
 from hotrod_nlp.ident.models import Model
 from hotrod_nlp.ident.separable import Element, HessianPair, SeparableNLP, release_free_memory
-from hotrod_nlp.ident.srivc import state_scan
 
 __all__ = ["HOLDS", "INITIAL_CONDITIONS", "HESSIANS", "DEFAULT_MAX_ITER", "AFFINE_MIN_STEPS", "PROBLEM_CACHE_SIZE",
            "PROBLEM_CACHE_SAMPLES", "ShootingProblem", "ProblemKey", "ProblemCache", "problem_cache", "get_problem",
@@ -759,16 +758,14 @@ class ShootingProblem:
         x = np.reshape(np.asarray(x0, float), (-1, 1))
         pieces = [x]
         if self._affine is not None:
-            # an affine map (module docstring, "The chain of a linear model"): x_k+1 = M x_k + N v_k + c
-            # as one compiled recursion per piece (srivc.state_scan), the same map to round-off
-            M, N, c = (np.array(v, float) for v in self._affine(params_vec, phi, h))
+            # an affine map (module docstring, "The chain of a linear model"): one compiled recursion
+            # per piece (integrate.affine_run), the same map to round-off
+            coefficients = self._affine(params_vec, phi, h)
         for s in range(0, n - 1, SIMULATE_CHUNK):
             e = min(s + SIMULATE_CHUNK, n - 1)
             if self._affine is not None:
-                drive = np.empty((x.shape[0], e - s + 1))
-                drive[:, :1] = x
-                drive[:, 1:] = N @ np.vstack([u_before[s:e], u_at[s:e], u_after[s:e], t_start[s:e]]) + c
-                Xs = state_scan(M, drive)[:, 1:]
+                steps = np.vstack([u_before[s:e], u_at[s:e], u_after[s:e], t_start[s:e]])
+                Xs = affine_run(coefficients, x, steps)[:, 1:]
             else:
                 Xs = np.array(self.simulator(e - s + 1)(x, ca.repmat(params_vec, 1, e - s), ca.repmat(phi, 1, e - s),
                                                         u_before[None, s:e], u_at[None, s:e], u_after[None, s:e],
