@@ -512,18 +512,53 @@ def test_auto_initial_state_keeps_a_steady_start():
     assert r.ic == "steady" and "steady_start_contradicted" not in [w for w, _ in r.warnings]
 
 
-def test_auto_initial_state_makes_no_result_for_a_free_fit_it_does_not_choose(hotrod_log, hotrod_fit):
-    """The Hot Rod's steady start stands (F = 0.64 against 25): the free fit is solved for the F test,
-    but its covariance Jacobians are never built, and the answer is the plain steady fit's."""
+def test_auto_initial_state_solves_no_free_fit_its_prediction_rules_out(hotrod_log, hotrod_fit):
+    """The Hot Rod's steady start stands (solved F = 0.64 against 25; predicted 0.59, below
+    FREE_FIT_SCREEN_F): no free NLP is built or solved, and the answer is the plain steady fit's."""
     shooting.problem_cache.clear()   # NLPs of its own: another test's free fit may have built them
     r = shooting.fit(hotrod_log, ic="auto")
     assert r.ic == "steady"
     built = shooting.problem_cache.built
-    free = shooting.problem_cache.get(replace(r.problem_key, ic="free"))
-    assert shooting.problem_cache.built == built   # the free fit's own NLP, found in the cache
-    assert free._jac_fns is None
+    shooting.problem_cache.get(replace(r.problem_key, ic="free"))
+    assert shooting.problem_cache.built == built + 1   # the free fit's NLP was not in the cache
     # truth: the steady fit (hotrod_fit, ic="steady"), the same NLP and start: the same numbers
     assert r.params == hotrod_fit.params and r.stderr == hotrod_fit.stderr
+
+
+@pytest.mark.parametrize("step, seed", [(0.2, 4), (0.3, 3), (0.5, 4)])
+def test_free_start_prediction_is_the_solved_f_statistic(step, seed):
+    """The steady fit's one-step prediction of the free fit's F statistic (FreeStartPrediction) against
+    the F of the two fits IPOPT solved, on records whose first 15 s follow a small CV step (a start
+    just off steady state): F 13.5, 22 and 77 near the limit 25, where the prediction decides."""
+    from hotrod_nlp.ident.fit_warnings import correlation_time, initial_state_f_test
+
+    plant = VirtualHotRod(gain=2.0, tau1=40.0, tau2=10.0, dead_time=5.3, ambient=70.0, noise_sd=0.2,
+                          resolution=1.0)
+    n = 900
+    cv = staircase(n, hold=200, lead=60).copy()
+    cv[:60] = cv[60] - step
+    t = np.arange(n) * 1.0
+    _, pv = simulate_plant(plant, t, cv, rng=seed)
+    log = log_from_arrays(t[75:] - t[75], cv[75:], pv[75:])
+    kwargs = dict(start=None, hold="zoh", weights=None, substeps=None, max_delay_steps=12,
+                  max_iter=shooting.DEFAULT_MAX_ITER, search_delay=True, warm=None, progress=None, load=None,
+                  node_spacing=None, delay_window=None, hessian="exact")
+    steady, predicted = shooting._fit_fixed_ic(log, SOPDT, ic="steady", screen=True, **kwargs)
+    free = shooting.fit(log, SOPDT, ic="free")
+    dof = steady.n - (len(SOPDT.parameters) + 1 + len(SOPDT.states))
+    solved = initial_state_f_test(float(np.sum(steady.residuals ** 2)), float(np.sum(free.residuals ** 2)),
+                                  free.residuals, len(SOPDT.states), dof)
+    f = initial_state_f_test(predicted.sse_steady, predicted.sse_free, predicted.residuals_free,
+                             len(SOPDT.states), dof)
+    # truth: the solved free fit (IPOPT on the free NLP); 2 %: measured within 0.6 % on these records,
+    # far inside the screen's factor 4 (FREE_FIT_SCREEN_F = STEADY_START_F / 4)
+    assert f == pytest.approx(solved, rel=0.02)
+    assert 10 < solved < 100   # the records are near the limit, where the prediction matters
+    # the share of the steady SSE the free states remove, linearised against solved (units cancel)
+    sse_steady = float(np.sum(steady.residuals ** 2))
+    share = 1 - float(np.sum(free.residuals ** 2)) / sse_steady
+    assert 1 - predicted.sse_free / predicted.sse_steady == pytest.approx(share, rel=0.02)
+    assert correlation_time(predicted.residuals_free) == pytest.approx(correlation_time(free.residuals), rel=0.02)
 
 
 def test_early_residual_test_sees_a_one_signed_start():

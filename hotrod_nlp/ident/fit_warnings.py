@@ -26,7 +26,7 @@ __all__ = [
     "FitFacts", "FitWarning", "WARNINGS", "fit_warnings", "severity",
     "TAU_EQUAL_RTOL", "HIGH_CORRELATION", "SETTLE_FACTOR", "PHI_AT_BOUND", "SINGULAR_CONDITION",
     "SIGNIFICANT_STDERRS", "CV_CHANGE_TOLERANCE", "CONTINUOUS_CV_SHARE", "LAG_BEYOND_RECORD", "STEADY_START_Z", "EARLY_MIN_SAMPLES", "EARLY_MAX_FRACTION",
-    "EARLY_ACF_CUTOFF", "STEADY_START_F", "early_residual_test", "correlation_time", "residual_autocorrelation",
+    "EARLY_ACF_CUTOFF", "STEADY_START_F", "FREE_FIT_SCREEN_F", "early_residual_test", "correlation_time", "residual_autocorrelation",
     "initial_state_f_test",
     "steady_start_warning", "with_warning",
 ]
@@ -75,6 +75,13 @@ EARLY_ACF_CUTOFF = 0.05
 #: variance, both corrected for the residuals' correlation time) exceeds this -- 25, the square of
 #: STEADY_START_Z, the same evidence in one degree of freedom.
 STEADY_START_F = 25.0
+#: ``ic="auto"`` solves the free fit only when the steady fit's one-step (Gauss-Newton) prediction
+#: of that F statistic reaches this, a quarter of STEADY_START_F.  Measured on transient-start
+#: records (tests/test_shooting.py): the prediction is within 1 % of the solved F from F = 0.3 to
+#: 4000; past that, where the steady start wrecked the fit, it falls short of the solved F (by up to
+#: 2400 times) but stays above 170.  A free fit whose F is past the limit is never skipped unless its
+#: prediction is four times too small.
+FREE_FIT_SCREEN_F = STEADY_START_F / 4
 
 _ERROR, _WARNING = "error", "warning"
 

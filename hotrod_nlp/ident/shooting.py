@@ -71,7 +71,7 @@ import numpy as np
 
 from hotrod_nlp.errors import HotrodError, LogError, OptionError
 from hotrod_nlp.ident import arx_search, srivc
-from hotrod_nlp.ident.fit_warnings import (PHI_AT_BOUND, SINGULAR_CONDITION, STEADY_START_F, FitFacts,
+from hotrod_nlp.ident.fit_warnings import (FREE_FIT_SCREEN_F, PHI_AT_BOUND, SINGULAR_CONDITION, STEADY_START_F, FitFacts,
                                            early_residual_test, fit_warnings, initial_state_f_test,
                                            residual_autocorrelation, severity, steady_start_warning, with_warning)
 from hotrod_nlp.ident import load as load_model
@@ -910,9 +910,11 @@ def fit(log, model: Model = SOPDT, *, start: Mapping[str, float] | None = None, 
 
 
 def _fit_fixed_ic(log, model, *, start, hold, ic, weights, substeps, max_delay_steps, max_iter, search_delay, warm,
-                  progress, load, node_spacing, delay_window, hessian, deferred: bool = False):
+                  progress, load, node_spacing, delay_window, hessian, deferred: bool = False,
+                  screen: bool = False):
     """:func:`fit` with an initial condition other than "auto".  With ``deferred`` (no load) a
-    :class:`_PendingFit`: the solve done, its result (covariance, warnings) made only when asked for."""
+    :class:`_PendingFit`: the solve done, its result (covariance, warnings) made only when asked for.
+    With ``screen`` (steady, no load) ``(result, FreeStartPrediction or None)``."""
     if ic not in IC_CHOICES:
         raise OptionError(f"unknown initial condition {ic!r}; choose one of {', '.join(IC_CHOICES)}")
     if load is not None and not (isinstance(load, str) and load == "auto"):
@@ -958,7 +960,7 @@ def _fit_fixed_ic(log, model, *, start, hold, ic, weights, substeps, max_delay_s
                                        max_delay_steps + 1 if search_delay else 1, progress, t_solve, window=window)
     def result():
         return _make_result(prob, key, data, log, best, best_m, start_point, info, tried, pv_map, pv_log,
-                            window=window)
+                            window=window, screen=screen)
 
     if not deferred:
         return result()
@@ -1222,12 +1224,30 @@ def _fit_auto_ic(log, model, kwargs, load) -> FitResult:
     (:func:`~hotrod_nlp.ident.fit_warnings.initial_state_f_test`): a steady start far from the record's
     can wreck the whole steady fit, and then its early residuals are no worse than the rest.  With
     a load the free fit is the load fit at the steady one's segment length and penalty, started
-    from it (no second validation)."""
-    steady = fit(log, model, ic="steady", load=load, **kwargs)
+    from it (no second validation).
+
+    Without a load the free fit is solved only when it could change the answer: when the early
+    residuals already contradict the steady start, or when the steady fit's one-step prediction of
+    the F statistic (:class:`FreeStartPrediction`) reaches
+    :data:`~hotrod_nlp.ident.fit_warnings.FREE_FIT_SCREEN_F`."""
+    if load is None:
+        steady, predicted = _fit_fixed_ic(log, model, ic="steady", load=None, **kwargs, screen=True)
+    else:
+        steady, predicted = fit(log, model, ic="steady", load=load, **kwargs), None
     contradicted = [w for w in steady.warnings if w[0] == "steady_start_contradicted"]
     n_fit = steady.n if steady.weights is None else int(np.count_nonzero(steady.weights > 0))
     if n_fit < min_samples(model, "free"):
         return steady
+    # the free parameters: the model's, the dead time and every initial state (and the load's steps)
+    dof = n_fit - (len(model.parameters) + 1 + len(model.states))
+    # the states the free start adds: all of them, but an integrating model's steady-drift start
+    # already estimates its PV level (docs/fit.md, "The integrating model")
+    added = len(model.states) - (1 if model.integrating else 0)
+    if not contradicted and predicted is not None:
+        f_predicted = initial_state_f_test(predicted.sse_steady, predicted.sse_free, predicted.residuals_free,
+                                           added, dof)
+        if f_predicted < FREE_FIT_SCREEN_F:   # False for a NaN: then the free fit is solved
+            return steady
     if load is None:
         free = _fit_fixed_ic(log, model, ic="free", load=None, **{**kwargs, "warm": None}, deferred=True)
     else:
@@ -1246,12 +1266,8 @@ def _fit_auto_ic(log, model, kwargs, load) -> FitResult:
     sse_steady = float(np.sum(wts[mask] * (steady.residuals[mask] / scale) ** 2))
     sse_free = float(np.sum(wts[mask] * (free.residuals[mask] / scale) ** 2))
     steps = 0 if load is None else len(free.load.steps)   # free is a _PendingFit without a load
-    dof = n_fit - (len(model.parameters) + 1 + len(model.states) + steps)
-    # the states the free start adds: all of them, but an integrating model's steady-drift start
-    # already estimates its PV level (docs/fit.md, "The integrating model")
-    added = len(model.states) - (1 if model.integrating else 0)
     f_stat = initial_state_f_test(sse_steady, sse_free, free.residuals[mask] / scale * np.sqrt(wts[mask]),
-                                  added, dof)
+                                  added, dof - steps)
     if not contradicted and f_stat > STEADY_START_F and free.success:
         contradicted = [steady_start_warning(f_stat)]
     if not contradicted or not free.success:
@@ -1368,11 +1384,48 @@ class _Covariance:
     condition: float | None     # of J'J; None when not reached
     error: str | None           # exception type when the computation failed
     load_cov: np.ndarray | None = None   # of the load's selected increments (CV units)
+    free_start: "FreeStartPrediction | None" = None   # asked for by ic="auto" (_covariance's screen)
 
 
-def _covariance(prob, data, w, P, p_scale, at_bound, phi_at_bound, resid, mask, stage=None) -> _Covariance:
+@dataclass(frozen=True, eq=False)
+class FreeStartPrediction:
+    r"""What the free-initial-state fit would reach from a steady fit, by one Gauss-Newton step.
+
+    At the steady solution the residuals' sensitivities :math:`J` to every quantity the free fit
+    estimates (the parameters, the dead time and every initial state) give the linearised free fit:
+    its residuals :math:`r - Q Q^\top r` (:math:`J = QR`), and their sum of squares
+    :math:`\mathrm{SSE}_\mathrm{steady} - \lVert Q^\top r \rVert^2`.  This is the
+    Lagrange-multiplier (score) form of the extra-sum-of-squares test (Seber & Wild,
+    *Nonlinear Regression*, 1989, ch. 5): it needs the restricted fit alone.  Weighted residuals of
+    the fitted samples, in the solve's PV units (the F statistic is a ratio of them)."""
+
+    sse_steady: float
+    sse_free: float
+    residuals_free: np.ndarray
+
+
+def _free_start_prediction(J: np.ndarray, r: np.ndarray) -> FreeStartPrediction | None:
+    """The :class:`FreeStartPrediction` of sensitivities ``J`` and weighted residuals ``r`` (fitted rows
+    only); None when they are not finite, and the free fit must then be solved to know."""
+    if not (np.all(np.isfinite(J)) and np.all(np.isfinite(r))):
+        return None
+    # Householder QR: Q spans at least J's columns even when J is rank deficient, so the predicted
+    # gain is never smaller than the linearised one (the screen then errs towards solving)
+    q = np.linalg.qr(J, mode="reduced")[0]
+    gain = q @ (q.T @ r)
+    sse = float(r @ r)
+    return FreeStartPrediction(sse, sse - float(gain @ gain), r - gain)
+
+
+def _covariance(prob, data, w, P, p_scale, at_bound, phi_at_bound, resid, mask, stage=None,
+                screen: bool = False) -> _Covariance:
     """Gauss-Newton covariance via the implicit-function theorem (module docstring), robust to
     autocorrelated residuals; a singular sensitivity system is reported, never raised.
+
+    With ``screen`` (a steady fit without a load) the same sensitivity solve also gives the
+    :class:`FreeStartPrediction` of ``ic="auto"``: its right-hand side gains the columns the free
+    fit adds, which leaves the covariance's own columns the same to the last bit (every column is
+    solved on its own).
 
     With a load ``stage`` (the relaxed refit) the load levels d_1.. are free too, and their
     sensitivities are mapped onto the selected increments (d = B a, B[j, s] = 1 where segment j
@@ -1398,18 +1451,29 @@ def _covariance(prob, data, w, P, p_scale, at_bound, phi_at_bound, resid, mask, 
     n_fit = int(mask.sum())
     dof = max(n_fit - len(free_q), 1)
     sigma = math.sqrt(float(np.sum(data.weight[mask] * resid[mask] ** 2)) / dof)
-    condition = error = None
+    condition = error = free_start = None
     try:
         # (CasADi's sparse QR: the banded solve costs O(N), and the CLI does not import scipy.sparse)
         Jg, Jr = prob.gauss_newton_jacobians(w, P)
         dep_list, free_list = [int(i) for i in dep], [int(i) for i in free_q]
-        S = -ca.solve(Jg[:, dep_list], ca.densify(Jg[:, free_list]), "qr")
+        screened = screen and stage is None and prob.ic == "steady"
+        # the free fit's extra columns: the parameters (and dead time) held at a bound here, which it
+        # may move, and the initial states the steady rows pin -- as a shift of those rows' right-hand
+        # side, which moves the states as a shift of the pinned states does (the same span)
+        held = [i for i in range(npar + 1) if i not in free_q] if screened else []
+        rhs = ca.densify(Jg[:, free_list + held])
+        if screened:
+            rhs = ca.horzcat(rhs, ca.DM(np.eye(prob.n_eq, prob.n_ic)))
+        S = -ca.solve(Jg[:, dep_list], rhs, "qr")
         # J = Jr V, V the free columns' unit vectors and the dependent ones' sensitivities S: one sparse
         # product, without the column slices of Jr (at N = 2e5 this step's peak 129 -> 89 MB)
-        V = np.zeros((prob.n_w, len(free_list)))
-        V[free_list, np.arange(len(free_list))] = 1.0
+        V = np.zeros((prob.n_w, S.shape[1]))
+        V[free_list + held, np.arange(len(free_list) + len(held))] = 1.0
         V[dep_list, :] = np.array(S)
         J = np.array(ca.mtimes(Jr, ca.DM(V)))
+        if screened:
+            free_start = _free_start_prediction(J[mask], (resid * np.sqrt(data.weight))[mask])
+            J = np.ascontiguousarray(J[:, :len(free_list)])   # the covariance's columns, laid out as alone
         # physical units: p = p_tilde * p_scale, dead_time = (m + phi) * h, x0 = offset + scale * x0_tilde
         unit = np.array([p_scale[i] if i < npar else (data.h if i == npar else data.x_scale) for i in free_q])
         if stage is not None:
@@ -1449,7 +1513,7 @@ def _covariance(prob, data, w, P, p_scale, at_bound, phi_at_bound, resid, mask, 
         estimated = tuple(label[j] for j in keep)
     except Exception as exc:  # a singular sensitivity system: report, never crash
         error = type(exc).__name__
-    return _Covariance(stderr, stderr_white, estimated, corr, sigma, condition, error, load_cov)
+    return _Covariance(stderr, stderr_white, estimated, corr, sigma, condition, error, load_cov, free_start)
 
 
 def _trajectory(prob, data, best: _Solution, start: _StartPoint) -> tuple:
@@ -1466,10 +1530,11 @@ def _residuals(prob, data, best: _Solution, start: _StartPoint, pv_map: PvMap | 
 
 
 def _make_result(prob, key, data, log, best: _Solution, m, start: _StartPoint, info, tried,
-                 pv_map: PvMap | None = None, pv_log=None, stage=None, window: int = 1) -> FitResult:
+                 pv_map: PvMap | None = None, pv_log=None, stage=None, window: int = 1,
+                 screen: bool = False) -> FitResult:
     """The :class:`FitResult` of the solution ``best`` of the delay window of ``window`` samples from
     integer delay ``m``; with ``pv_map`` the solution is in normalised PV units, and the result in
-    the log's (its PV ``pv_log``)."""
+    the log's (its PV ``pv_log``).  With ``screen``, ``(result, FreeStartPrediction or None)``."""
     model, n, nx, npar = prob.model, prob.n, prob.nx, prob.np
     names = model.parameter_names
     w = best.w
@@ -1485,7 +1550,7 @@ def _make_result(prob, key, data, log, best: _Solution, m, start: _StartPoint, i
     phi_at_bound = m == 0 and phi < ZERO_DEAD_TIME_FRACTION
     if prob.n >= RELEASE_SOLVERS_SAMPLES:
         prob.release_solvers()   # IPOPT's memory goes before the covariance's comes (a long record's peak)
-    cov = _covariance(prob, data, w, best.P, start.p_scale, at_bound, phi_at_bound, resid, mask, stage)
+    cov = _covariance(prob, data, w, best.P, start.p_scale, at_bound, phi_at_bound, resid, mask, stage, screen)
     pv = data.pv
     if pv_map is not None:
         # back to the log's units; the MSE may underflow for a tiny PV scale (the summary says so)
@@ -1506,7 +1571,7 @@ def _make_result(prob, key, data, log, best: _Solution, m, start: _StartPoint, i
                if prob.ic == "steady" else None)))
     search = tuple(sorted((k + _split_delay(v.w[npar], window)[0], v.cost, _split_delay(v.w[npar], window)[1])
                           for k, v in tried.items()))
-    return FitResult(
+    result = FitResult(
         model=model, params=params, stderr=cov.stderr, correlation=cov.correlation, estimated=cov.estimated,
         mse=mse, n=n, residuals=resid, fitted=fitted, time=data.time, cv=data.cv, pv=pv, solver=info,
         warnings=warnings, hold=prob.hold, ic=prob.ic, sample_period=data.h, integer_delay=m + whole,
@@ -1516,3 +1581,4 @@ def _make_result(prob, key, data, log, best: _Solution, m, start: _StartPoint, i
         load=None if stage is None else stage.estimate(prob, w, data, cov.load_cov, getattr(log, "units", None)),
         delay_window=window, compiled_kernels=prob.compiled_kernels,
     )
+    return (result, cov.free_start) if screen else result
