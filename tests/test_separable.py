@@ -54,6 +54,28 @@ def test_jacobian_and_hessian_match_automatic_differentiation(built):
     assert np.all((np.abs(H_auto) > 0) <= (np.array(ca.densify(ca.DM(hess.sparsity(), 1))) > 0))
 
 
+def test_jacobian_times_is_casadi_sparse_product_to_the_last_bit(built):
+    # truth: CasADi's own product mtimes(J, V) of the MX-assembled sparse Jacobian (stack_and_jacobian,
+    # evaluated by CasADi) and of the Jacobian CasADi's AD derives from the stacked values; the
+    # element-by-element product must be the first to the last bit and the second to rounding
+    nlp = built
+    rng = np.random.default_rng(11)
+    w = rng.uniform(0.5, 1.5, nlp.n_var)
+    P = rng.uniform(0.5, 1.5, nlp.n_par)
+    V = rng.normal(size=(nlp.n_var, 4))
+    V[rng.uniform(size=V.shape) < 0.3] = 0.0   # a dense V with zero entries, as the covariance's
+    # the covariance's residual elements and the constraints, stacked: several kinds of element
+    elements = list(nlp.extra_jacobians) + list(nlp.constraints)
+    n_rows = sum(e.instances * e.size_out for e in elements)
+    values, jac = nlp.stack_and_jacobian(elements, n_rows)
+    assembled = ca.Function("assembled", [nlp.w, nlp.P], [jac])(w, P)
+    expected = np.array(ca.mtimes(assembled, ca.DM(V)))
+    got = nlp.jacobian_times(elements, n_rows, w, P, V)
+    assert np.array_equal(got, expected)
+    auto = np.array(ca.Function("auto", [nlp.w, nlp.P], [ca.jacobian(values, nlp.w)])(w, P)) @ V
+    np.testing.assert_allclose(got, auto, rtol=1e-10, atol=1e-10 * np.abs(auto).max())
+
+
 # The assembly's own pieces against independent sums: numpy's, and CasADi's own triplet sparsity.
 
 @pytest.mark.parametrize("max_count", [1, 3, 40], ids=["single", "states-like", "parameters-like"])

@@ -480,30 +480,68 @@ class SeparableNLP:
 
     def stack_and_jacobian(self, elements, n_rows):
         """Stacked values and their sparse Jacobian with respect to ``w`` (MX expressions)."""
-        values, blocks, rows, cols, positions = [], [], [], [], []
+        values, blocks = [], []
+        for e in elements:
+            z, d = self._inputs(e)
+            values.append(ca.vec(self._kernel(e, "value").map(e.instances)(z, d)))
+            # (m, nz*k), read column-major by linear indices: no vec() of it, whose column shape would
+            # be another dense sparsity pattern (CasADi stores a row index per entry of each shape)
+            blocks.append(self._kernel(e, "jacobian").map(e.instances)(z, d))
+        if not elements:
+            return ca.MX(0, 1), ca.MX(0, self.n_var)
+        sp, positions = self._jacobian_layout(elements, n_rows)
+        return ca.vertcat(*values), ca.MX(sp, _pick(blocks, positions))
+
+    def jacobian_times(self, elements, n_rows, w, P, V: np.ndarray) -> np.ndarray:
+        r"""The dense product :math:`J V` of the elements' stacked Jacobian :math:`J` (that of
+        :meth:`stack_and_jacobian`) at ``w`` and ``P`` with a dense ``V`` (``n_var`` rows), evaluated
+        element instance by instance, with no sparse :math:`J` assembled and no MX function built
+        (at 86 400 samples the covariance's residual Jacobian function cost 0.3 s to build for its
+        one evaluation).
+
+        The same numbers as CasADi's sparse product ``mtimes(J, DM(V))`` to the last bit: each entry
+        :math:`\sum_c J_{rc} V_{cj}` is accumulated from zero over the row's nonzeros in increasing
+        column :math:`c`, as ``casadi_mtimes`` does (its terms for the zero entries of a dense ``V``
+        column add nothing), from the same kernel values.
+        """
+        w, P = np.asarray(w, float).ravel(), np.asarray(P, float).ravel()
+        V = np.asarray(V, float)
+        out = np.zeros((n_rows, V.shape[1]))
+        row0 = 0
+        for e in elements:
+            m, nz, k = e.size_out, e.size_var, e.instances
+            z, d = w[e.var_index].T, P[e.data_index].T   # one column per instance, as _gather's
+            # the block's entry (instance i, local variable c, output r) at (i*nz + c)*m + r of its vec
+            block = np.asarray(self._kernel(e, "jacobian").map(k)(z, d)).ravel(order="F").reshape(k, nz, m)
+            order = np.argsort(e.var_index, axis=1, kind="stable")   # each instance's columns, increasing
+            instances = np.arange(k)
+            acc = np.zeros((k, m, V.shape[1]))
+            for j in range(nz):
+                c = order[:, j]
+                acc += block[instances, c, :][:, :, None] * V[e.var_index[instances, c]][:, None, :]
+            out[row0:row0 + k * m] = acc.reshape(k * m, V.shape[1])
+            row0 += k * m
+        return out
+
+    def _jacobian_layout(self, elements, n_rows) -> tuple:
+        """``(sparsity, positions)`` of the elements' stacked Jacobian: its nonzeros, in compressed-column
+        order, are the entries ``positions`` of the elements' Jacobian blocks read one after the other
+        (each column-major)."""
+        rows, cols, positions = [], [], []
         row0 = pos0 = 0
         for e in elements:
             m, nz, k = e.size_out, e.size_var, e.instances
-            z, d = self._inputs(e)
-            values.append(ca.vec(self._kernel(e, "value").map(k)(z, d)))
-            # (m, nz*k), read column-major by linear indices: no vec() of it, whose column shape would
-            # be another dense sparsity pattern (CasADi stores a row index per entry of each shape)
-            blocks.append(self._kernel(e, "jacobian").map(k)(z, d))
-            # entry (instance i, local variable c, output r) sits at (i*nz + c)*m + r of that vec
+            # entry (instance i, local variable c, output r) sits at (i*nz + c)*m + r of the block's vec
             i, c, r = np.meshgrid(np.arange(k), np.arange(nz), np.arange(m), indexing="ij")
             rows.append((row0 + i * m + r).ravel())
             cols.append(e.var_index[i, c].ravel())
             positions.append(pos0 + ((i * nz + c) * m + r).ravel())
             row0 += k * m
             pos0 += k * m * nz
-        if not elements:
-            return ca.MX(0, 1), ca.MX(0, self.n_var)
         rows, cols, positions = np.concatenate(rows), np.concatenate(cols), np.concatenate(positions)
         order = np.lexsort((rows, cols))  # compressed-column order of the nonzeros
         sp = _compressed_column(n_rows, self.n_var, rows[order], cols[order])
-        del rows, cols
-        nonzeros = _pick(blocks, positions[order])
-        return ca.vertcat(*values), ca.MX(sp, nonzeros)
+        return sp, positions[order]
 
     def _hessian(self, lam_f, lam_g):
         blocks, rows, cols, positions = [], [], [], []

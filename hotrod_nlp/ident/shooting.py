@@ -1454,7 +1454,7 @@ def _covariance(prob, data, w, P, p_scale, at_bound, phi_at_bound, resid, mask, 
     condition = error = free_start = None
     try:
         # (CasADi's sparse QR: the banded solve costs O(N), and the CLI does not import scipy.sparse)
-        Jg, Jr = prob.gauss_newton_jacobians(w, P)
+        Jg = prob.equality_jacobian(w, P)
         dep_list, free_list = [int(i) for i in dep], [int(i) for i in free_q]
         screened = screen and stage is None and prob.ic == "steady"
         # the free fit's extra columns: the parameters (and dead time) held at a bound here, which it
@@ -1465,12 +1465,12 @@ def _covariance(prob, data, w, P, p_scale, at_bound, phi_at_bound, resid, mask, 
         if screened:
             rhs = ca.horzcat(rhs, ca.DM(np.eye(prob.n_eq, prob.n_ic)))
         S = -ca.solve(Jg[:, dep_list], rhs, "qr")
-        # J = Jr V, V the free columns' unit vectors and the dependent ones' sensitivities S: one sparse
-        # product, without the column slices of Jr (at N = 2e5 this step's peak 129 -> 89 MB)
+        # J = Jr V, V the free columns' unit vectors and the dependent ones' sensitivities S, made
+        # element by element without Jr itself (the sparse residual Jacobian, seven numbers a sample)
         V = np.zeros((prob.n_w, S.shape[1]))
         V[free_list + held, np.arange(len(free_list) + len(held))] = 1.0
         V[dep_list, :] = np.array(S)
-        J = np.array(ca.mtimes(Jr, ca.DM(V)))
+        J = prob.residual_sensitivities(w, P, V)
         if screened:
             free_start = _free_start_prediction(J[mask], (resid * np.sqrt(data.weight))[mask])
             J = np.ascontiguousarray(J[:, :len(free_list)])   # the covariance's columns, laid out as alone

@@ -673,7 +673,6 @@ class ShootingProblem:
         self._nlp = SeparableNLP(self.n_w, self.n_P, objectives, constraints, self.hessian, compile_kernels=hook,
                                  pairs=pairs, extra_jacobians=self._residual_elements_gn)
         self.compiled_kernels = 0 if hook is None else hook.compiled
-        self._jac_fns = None   # the covariance's residual Jacobian (gauss_newton_jacobians)
         if self.node_spacing > 1:
             self._trajectory_fn = ca.Function("trajectory", [self._nlp.w, self._nlp.P], [self._trajectory()])
 
@@ -708,18 +707,17 @@ class ShootingProblem:
         self._solvers.clear()
         release_free_memory()
 
-    def gauss_newton_jacobians(self, w, P):
-        """Sparse Jacobians, at decision vector ``w`` and NLP parameters ``P``, of the equality
-        constraints and of the weighted residuals (PV units), with respect to ``w``.
+    def equality_jacobian(self, w, P) -> ca.DM:
+        """The sparse Jacobian, at decision vector ``w`` and NLP parameters ``P``, of the equality
+        constraints with respect to ``w``: the first :attr:`n_eq` rows of the NLP's own constraint
+        Jacobian (the same assembly, so the same numbers)."""
+        return self._nlp.jac_g(w, P)[1][:self.n_eq, :]
 
-        The equalities' are the first :attr:`n_eq` rows of the NLP's own constraint Jacobian (the
-        same assembly, so the same numbers); the residuals' function is built on first use: a fit
-        whose result is never made (ic="auto"'s free fit when the steady start stands) never builds it."""
-        Jg = self._nlp.jac_g(w, P)[1][:self.n_eq, :]
-        if self._jac_fns is None:
-            _, jac_r = self._nlp.stack_and_jacobian(self._residual_elements_gn, self.n)
-            self._jac_fns = ca.Function("jacobian_residuals", [self._nlp.w, self._nlp.P], [jac_r])
-        return Jg, self._jac_fns(w, P)
+    def residual_sensitivities(self, w, P, V: np.ndarray) -> np.ndarray:
+        """``J V``: the Jacobian ``J`` of the weighted residuals (PV units) with respect to ``w``, at
+        ``w`` and ``P``, times the dense ``V`` (``n_w`` rows), from the residual elements' kernels
+        (:meth:`SeparableNLP.jacobian_times`; no MX function built for it)."""
+        return self._nlp.jacobian_times(self._residual_elements_gn, self.n, w, P, V)
 
     # -- data -> NLP parameters ---------------------------------------------------------------------
     def delayed_cv(self, cv: np.ndarray, m: int) -> np.ndarray:
