@@ -67,6 +67,24 @@ def test_a_fit_after_its_solvers_are_released_is_the_same_fit(hotrod_log, monkey
         assert r.params == before.params and r.stderr == before.stderr and r.mse == before.mse
 
 
+def test_without_the_lagrangian_gradient_function_ipopt_returns_the_same_solution(hotrod_log, monkeypatch):
+    """``no_nlp_grad`` (nlpsol builds no gradient of the Lagrangian; 0.2 s at 86 400 samples): the fit
+    reads only IPOPT's own solution and multipliers, so the whole fit -- its delay search re-solving
+    warm from those multipliers included -- is the same to the last bit (truth: nlpsol with
+    CasADi's default, the function built)."""
+    assert transcription._ipopt_options(100, 10)["no_nlp_grad"] is True
+    shooting.problem_cache.clear()
+    # one-sample delay windows: the search re-solves warm from each solution's multipliers
+    without = shooting.fit(hotrod_log, delay_window=1)
+    original = transcription._ipopt_options
+    monkeypatch.setattr(transcription, "_ipopt_options", lambda n, m: {**original(n, m), "no_nlp_grad": False})
+    shooting.problem_cache.clear()
+    built = shooting.fit(hotrod_log, delay_window=1)
+    shooting.problem_cache.clear()   # no NLP with the test's solvers left for another test
+    assert len(built.delay_search) > 1   # warm re-solves were made
+    assert built.params == without.params and built.stderr == without.stderr and built.mse == without.mse
+
+
 @pytest.mark.parametrize("model", [SOPDT, AMBIENT_DRIFT], ids=lambda m: m.name)
 def test_simulate_states_on_the_affine_map_is_the_rk4_simulation(model):
     """simulate_states runs an affine model as the recursion on its coefficients (srivc.state_scan);

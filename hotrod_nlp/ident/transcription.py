@@ -176,6 +176,9 @@ def _ipopt_options(n: int, max_iter: int) -> dict:
         # the fit never reads the multipliers of the NLP parameters (the data): without them nlpsol
         # builds no reverse sweep of the whole NLP with respect to P (0.30 -> 0.14 s at N = 86 400)
         "calc_lam_p": False,
+        # nor the Lagrangian's gradient function, which nlpsol builds for calc_lam_x, calc_f and
+        # calc_g (all off: IPOPT's own f, g and multipliers are returned): 0.20 -> 0.06 s at N = 86 400
+        "no_nlp_grad": True,
     }
 
 
