@@ -12,7 +12,9 @@ For each record, in ONE run so the ratios are side by side on the same (shared) 
   time, CPU time (user + system, from ``os.wait4``) and peak resident memory (the child's own
   ``VmHWM``, polled from ``/proc``), interpreter start and imports included -- what a user waits for;
 * **ratio** of that wall time to the Hot Rod's (N = 1318) in the same run.  Targets (issue 13):
-  N = 86 400 at most 6x the N = 1318 time, and N = 10^6 finishing with peak memory at most 2 GB;
+  N = 86 400 at most 6x the N = 1318 time, and N = 10^6 finishing with peak memory at most 2 GB.
+  The verdict on the first is the median ratio of ``--ratio-pairs`` (5) pairs of runs made one
+  after the other (Hot Rod, then N = 86 400, alternating), each pair's ratio taken within the pair;
 * **load + checks**: ``read_log`` and ``check_log`` alone in a child (how much of the whole is
   reading the file);
 * **least_squares baseline**: :func:`benchmarks.baselines.fit_least_squares_exact` on the same
@@ -68,6 +70,9 @@ TARGET_RATIO = 6.0
 #: ... and N = 10^6 finishing within this peak memory (GB).
 TARGET_MEMORY_N = 1_000_000
 TARGET_MEMORY_GB = 2.0
+#: Interleaved pairs of whole ``hotrod fit`` runs (Hot Rod, then N = 86 400) behind the ratio's verdict:
+#: on a shared machine one run of each can be 2x off; the median of the pairs' ratios is not.
+RATIO_PAIRS = 5
 #: The environment of every child: single-threaded BLAS, no GUI backend, the repository importable.
 CHILD_ENVIRONMENT = dict(os.environ, OPENBLAS_NUM_THREADS="1", OMP_NUM_THREADS="1", MKL_NUM_THREADS="1",
                          MPLBACKEND="Agg", PYTHONPATH=os.pathsep.join(
@@ -392,11 +397,43 @@ def _accuracy_table(rows):
     return lines
 
 
-def _verdicts(rows, base):
+def _pair_ratios(pairs) -> list:
+    """The wall-time ratio N = 86 400 / Hot Rod of each pair whose two runs finished."""
+    return [day.wall / hot.wall for hot, day in pairs if hot.ok and day.ok]
+
+
+def _median(values):
+    ordered = sorted(values)
+    k = len(ordered)
+    return None if not k else (ordered[k // 2] if k % 2 else 0.5 * (ordered[k // 2 - 1] + ordered[k // 2]))
+
+
+def _pairs_table(pairs) -> list:
+    lines = ["| pair | Hot Rod wall s | Hot Rod CPU s | N = 86,400 wall s | N = 86,400 CPU s | wall ratio | CPU ratio |",
+             "|---:|---:|---:|---:|---:|---:|---:|"]
+    for k, (hot, day) in enumerate(pairs, start=1):
+        ok = hot.ok and day.ok
+        lines.append(f"| {k} | {hot.wall:.2f} | {hot.cpu:.2f} | {day.wall:.2f} | {day.cpu:.2f} | "
+                     f"{_f(day.wall / hot.wall if ok else None, '.2f')} | {_f(day.cpu / hot.cpu if ok else None, '.2f')} |")
+    walls = _pair_ratios(pairs)
+    cpus = [day.cpu / hot.cpu for hot, day in pairs if hot.ok and day.ok]
+    lines.append(f"| median | {_f(_median([h.wall for h, _ in pairs]), '.2f')} | {_f(_median([h.cpu for h, _ in pairs]), '.2f')} | "
+                 f"{_f(_median([d.wall for _, d in pairs]), '.2f')} | {_f(_median([d.cpu for _, d in pairs]), '.2f')} | "
+                 f"{_f(_median(walls), '.2f')} | {_f(_median(cpus), '.2f')} |")
+    return lines
+
+
+def _verdicts(rows, base, pairs=()):
     lines = []
     by_n = {r["n"]: r for r in rows if r["truth"]}
     day = by_n.get(TARGET_RATIO_N)
-    if day is not None and base is not None:
+    ratios = _pair_ratios(pairs)
+    if ratios:
+        ratio = _median(ratios)
+        lines.append(f"- N = {TARGET_RATIO_N:,} takes {ratio:.2f}x the N = 1318 wall time, the median of "
+                     f"{len(ratios)} interleaved pairs ({min(ratios):.2f}-{max(ratios):.2f}x; target <= "
+                     f"{TARGET_RATIO:g}x): {'met' if ratio <= TARGET_RATIO else 'NOT met'}.")
+    elif day is not None and base is not None:
         if base.ok and day["fit"].ok:
             ratio = day["fit"].wall / base.wall
             lines.append(f"- N = {TARGET_RATIO_N:,} takes {ratio:.2f}x the N = 1318 wall time (target <= "
@@ -444,7 +481,7 @@ def _load_average() -> str:
     return ", ".join(f"{x:.2f}" for x in os.getloadavg())
 
 
-def report(rows, *, command, load_start, limit_s, limit_gb, elapsed, code_start=None) -> str:
+def report(rows, *, command, load_start, limit_s, limit_gb, elapsed, code_start=None, pairs=()) -> str:
     """The markdown of ``results/scale.md``."""
     base = next((r["fit"] for r in rows if r["n"] == 1318 and r["truth"] is None), None)
     lines = ["# Scaling: the whole `hotrod fit` against the record length (`benchmarks/bench_scale.py`)", "",
@@ -461,7 +498,14 @@ def report(rows, *, command, load_start, limit_s, limit_gb, elapsed, code_start=
              "MEMORY, never given as a result.", "",
              "Targets (issue 13): whole-process `hotrod fit` on N = 86 400 within 6x its time on N = 1318; "
              "N = 10^6 finishes with peak memory <= 2 GB.", ""]
-    lines += _verdicts(rows, base) + [""]
+    lines += _verdicts(rows, base, pairs) + [""]
+    if pairs:
+        lines += ["## The ratio, from interleaved pairs", "",
+                  "Whole `python -m hotrod_nlp.cli fit LOG --json` children, the Hot Rod and then the generated "
+                  f"N = {TARGET_RATIO_N:,} log, pair after pair after the tables' runs below (bytecode cache on); each "
+                  "pair's ratio is taken within the pair, so a slow minute of the shared machine moves both of "
+                  "its runs.", ""]
+        lines += _pairs_table(pairs) + [""]
     lines += ["## Whole process: `python -m hotrod_nlp.cli fit LOG --json`", "",
               "Wall and CPU (user + system) of the child, interpreter start and imports included; peak RSS is the "
               "child's own high-water mark (`VmHWM` polled from /proc every 0.05 s; `ru_maxrss` would include this "
@@ -499,6 +543,8 @@ def main(argv=None) -> int:
     parser.add_argument("--timeout", type=float, default=TIMEOUT, help="seconds per child (default 900)")
     parser.add_argument("--max-rss-gb", type=float, default=MAX_RSS_GB, help="memory limit per child (default 8)")
     parser.add_argument("--no-baseline", action="store_true", help="skip the least_squares baseline")
+    parser.add_argument("--ratio-pairs", type=int, default=RATIO_PAIRS,
+                        help=f"interleaved Hot Rod / N = {TARGET_RATIO_N:,} pairs behind the ratio (default {RATIO_PAIRS}; 0: none)")
     parser.add_argument("--output", type=Path, default=RESULTS)
     args = parser.parse_args(argv)
     sizes = args.sizes or (QUICK_SIZES if args.quick else SIZES)
@@ -525,6 +571,14 @@ def main(argv=None) -> int:
         for record in records:
             rows.append(measure(record, timeout=args.timeout, max_rss_gb=args.max_rss_gb, env=env,
                                 baseline=not args.no_baseline, progress=progress))
+        pairs = []
+        day = next((r for r in records if r[2] == TARGET_RATIO_N and r[3] is not None), None)
+        if HOTROD.is_file() and day is not None:
+            for k in range(args.ratio_pairs):
+                progress(f"ratio pair {k + 1} of {args.ratio_pairs}")
+                pairs.append(tuple(run_child([sys.executable, "-m", "hotrod_nlp.cli", "fit", str(path), "--json"],
+                                             timeout=args.timeout, max_rss_gb=args.max_rss_gb, env=env)
+                                   for path in (HOTROD, day[1])))
         if HOTROD.is_file():
             label, path, n, truth = records[0]
             uncached = dict(CHILD_ENVIRONMENT, PYTHONDONTWRITEBYTECODE="1")
@@ -532,7 +586,7 @@ def main(argv=None) -> int:
             rows.append(measure((f"{label}, no bytecode cache", path, n, truth), timeout=args.timeout,
                                 max_rss_gb=args.max_rss_gb, env=uncached, baseline=False, progress=progress))
     text = report(rows, command=command, load_start=load_start, limit_s=args.timeout, limit_gb=args.max_rss_gb,
-                  elapsed=_clock.perf_counter() - began, code_start=code_start)
+                  elapsed=_clock.perf_counter() - began, code_start=code_start, pairs=pairs)
     args.output.parent.mkdir(parents=True, exist_ok=True)
     args.output.write_text(text, encoding="utf-8")
     progress(f"wrote {args.output}")
