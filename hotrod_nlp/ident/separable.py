@@ -417,6 +417,7 @@ class SeparableNLP:
         self.objective, self.constraints = objective, constraints
         self._gathered = {}
         self._kernels = {}
+        self._numeric_maps = {}
         kernels = self.kernels()
         evaluated = compile_kernels(kernels) if compile_kernels is not None else [k.function for k in kernels]
         self._kernels = {(id(k.element), k.kind): f for k, f in zip(kernels, evaluated)}
@@ -492,6 +493,19 @@ class SeparableNLP:
         sp, positions = self._jacobian_layout(elements, n_rows)
         return ca.vertcat(*values), ca.MX(sp, _pick(blocks, positions))
 
+    def _numeric(self, e: Element, kind: str, w, P) -> np.ndarray:
+        """The kernel ``kind`` of ``e`` evaluated at every instance on numbers: its inputs gathered by
+        numpy (one column per instance, as :func:`_gather`'s), its map built once per element."""
+        key = (id(e), kind)
+        if key not in self._numeric_maps:
+            self._numeric_maps[key] = (e, self._kernel(e, kind).map(e.instances))   # e kept: its id stays its own
+        return np.asarray(self._numeric_maps[key][1](w[e.var_index].T, P[e.data_index].T))
+
+    def values_at(self, e: Element, w, P) -> np.ndarray:
+        """:meth:`values` at ``w`` and ``P``, on numbers (no MX function built): the same kernel on the
+        same inputs, so the same numbers."""
+        return self._numeric(e, "value", np.asarray(w, float).ravel(), np.asarray(P, float).ravel())
+
     def jacobian_times(self, elements, n_rows, w, P, V: np.ndarray) -> np.ndarray:
         r"""The dense product :math:`J V` of the elements' stacked Jacobian :math:`J` (that of
         :meth:`stack_and_jacobian`) at ``w`` and ``P`` with a dense ``V`` (``n_var`` rows), evaluated
@@ -510,9 +524,8 @@ class SeparableNLP:
         row0 = 0
         for e in elements:
             m, nz, k = e.size_out, e.size_var, e.instances
-            z, d = w[e.var_index].T, P[e.data_index].T   # one column per instance, as _gather's
             # the block's entry (instance i, local variable c, output r) at (i*nz + c)*m + r of its vec
-            block = np.asarray(self._kernel(e, "jacobian").map(k)(z, d)).ravel(order="F").reshape(k, nz, m)
+            block = self._numeric(e, "jacobian", w, P).ravel(order="F").reshape(k, nz, m)
             order = np.argsort(e.var_index, axis=1, kind="stable")   # each instance's columns, increasing
             instances = np.arange(k)
             acc = np.zeros((k, m, V.shape[1]))

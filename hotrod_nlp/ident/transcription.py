@@ -352,7 +352,9 @@ class ShootingProblem:
             return np.asarray(w)[self.state_columns()].T
         if P is None:
             raise ValueError("states between shooting nodes need the NLP parameters P")
-        return np.array(self._trajectory_fn(w, P))
+        pieces = [self._nlp.values_at(element, w, P).ravel(order="F").reshape(self.nx, -1, order="F")
+                  for element in self._trajectory_elements]
+        return np.hstack(pieces + [np.asarray(w, float).ravel()[self._node([self.n_nodes - 1])[0]][:, None]])
 
     def segment_of_interval(self) -> np.ndarray:
         """The load segment of every interval (empty without a load)."""
@@ -529,19 +531,18 @@ class ShootingProblem:
         states = self._run(z[npar + 1:], p, z[npar], d_u, shared, length - 1)
         return ca.Function("trajectory", [z, d], [ca.vertcat(*states)])
 
-    def _trajectory(self):
-        """MX expression of the scaled states at every sample (nx x n) from the decision vector and
-        the data: the nodes, and the interval map run from each node in between."""
-        npar, nx = self.np, self.nx
-        pieces = []
+    def _make_trajectory_elements(self):
+        """The elements whose values are the scaled states at every sample (nx x n, with the last node's),
+        interval kind by interval kind: the nodes, and the interval map run from each node in between
+        (evaluated on numbers by :meth:`states_of`; no MX function of the whole trajectory is built)."""
+        npar = self.np
+        elements = []
         for length, intervals in self._interval_kinds():
             function = self._element_functions("trajectory", length, lambda: self._trajectory_function(length))
             var = np.hstack([np.tile(np.arange(npar + 1), (len(intervals), 1)), self._node(intervals)])
-            element = Element(function, var,
-                              self._interval_data(self.interval_start[intervals], length, length - 1, False))
-            pieces.append((intervals, ca.reshape(self._nlp.values(element), nx, length * len(intervals))))
-        last = self._nlp.w[self._node([self.n_nodes - 1])[0].tolist()]
-        return ca.horzcat(*[piece for _, piece in pieces], last)
+            elements.append(Element(function, var,
+                                    self._interval_data(self.interval_start[intervals], length, length - 1, False)))
+        return elements
 
     def _continuity_function(self, length):
         """x_end(x_node) - x_next over an interval of ``length`` samples, scaled."""
@@ -677,7 +678,7 @@ class ShootingProblem:
                                  pairs=pairs, extra_jacobians=self._residual_elements_gn)
         self.compiled_kernels = 0 if hook is None else hook.compiled
         if self.node_spacing > 1:
-            self._trajectory_fn = ca.Function("trajectory", [self._nlp.w, self._nlp.P], [self._trajectory()])
+            self._trajectory_elements = self._make_trajectory_elements()
 
     def steady_rows(self) -> int:
         """Rows of the steady initial condition: every state, or, for an integrating model, every
