@@ -525,7 +525,8 @@ def main(argv=None) -> int:
         lines += ["## Whole command, interpreter start included", "",
                   "As a subprocess, with a bytecode cache (one untimed run fills it), the fit's kernels compiled "
                   "(the cache filled by the rows above, or once by `HOTROD_FIT_KERNELS=now`).  `--ic auto` (the "
-                  "default) makes a second, free-initial-state fit for its F test; `--ic steady` makes one fit; "
+                  "default) solves a second, free-initial-state fit only when the steady fit's prediction of its F "
+                  "statistic reaches FREE_FIT_SCREEN_F (not on the Hot Rod: F 0.59); `--ic steady` makes one fit; "
                   "`hotrod demo` runs in an empty folder each time (it writes its report there).", ""]
         for arguments, target, fresh in CLI_TARGETS:
             cli = cli_wall(arguments, repeats, fresh)

@@ -527,7 +527,7 @@ def test_auto_initial_state_solves_no_free_fit_its_prediction_rules_out(hotrod_l
 
 @pytest.mark.parametrize("step, seed", [(0.2, 4), (0.3, 3), (0.5, 4)])
 def test_free_start_prediction_is_the_solved_f_statistic(step, seed):
-    """The steady fit's one-step prediction of the free fit's F statistic (FreeStartPrediction) against
+    """The steady fit's one-step prediction of the free fit's F statistic (_FreeStartPrediction) against
     the F of the two fits IPOPT solved, on records whose first 15 s follow a small CV step (a start
     just off steady state): F 13.5, 22 and 77 near the limit 25, where the prediction decides."""
     from hotrod_nlp.ident.fit_warnings import correlation_time, initial_state_f_test

@@ -76,11 +76,11 @@ EARLY_ACF_CUTOFF = 0.05
 #: STEADY_START_Z, the same evidence in one degree of freedom.
 STEADY_START_F = 25.0
 #: ``ic="auto"`` solves the free fit only when the steady fit's one-step (Gauss-Newton) prediction
-#: of that F statistic reaches this, a quarter of STEADY_START_F.  Measured on transient-start
-#: records (tests/test_shooting.py): the prediction is within 1 % of the solved F from F = 0.3 to
-#: 4000; past that, where the steady start wrecked the fit, it falls short of the solved F (by up to
-#: 2400 times) but stays above 170.  A free fit whose F is past the limit is never skipped unless its
-#: prediction is four times too small.
+#: of that F statistic reaches this, a quarter of STEADY_START_F.  Measured on records that start
+#: in a transient (docs/fit.md, "Which free fits are solved"): the prediction is within 1 % of the
+#: solved F from F = 0.3 to 14 000 wherever the steady fit is not wrecked; where the steady start
+#: wrecked it, the prediction falls short of the solved F (by up to 2400 times) but stays above 170.
+#: A free fit whose F is past the limit is skipped only if its prediction is four times too small.
 FREE_FIT_SCREEN_F = STEADY_START_F / 4
 
 _ERROR, _WARNING = "error", "warning"

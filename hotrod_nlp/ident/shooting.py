@@ -914,7 +914,7 @@ def _fit_fixed_ic(log, model, *, start, hold, ic, weights, substeps, max_delay_s
                   screen: bool = False):
     """:func:`fit` with an initial condition other than "auto".  With ``deferred`` (no load) a
     :class:`_PendingFit`: the solve done, its result (covariance, warnings) made only when asked for.
-    With ``screen`` (steady, no load) ``(result, FreeStartPrediction or None)``."""
+    With ``screen`` (steady, no load) ``(result, _FreeStartPrediction or None)``."""
     if ic not in IC_CHOICES:
         raise OptionError(f"unknown initial condition {ic!r}; choose one of {', '.join(IC_CHOICES)}")
     if load is not None and not (isinstance(load, str) and load == "auto"):
@@ -1228,7 +1228,7 @@ def _fit_auto_ic(log, model, kwargs, load) -> FitResult:
 
     Without a load the free fit is solved only when it could change the answer: when the early
     residuals already contradict the steady start, or when the steady fit's one-step prediction of
-    the F statistic (:class:`FreeStartPrediction`) reaches
+    the F statistic (:class:`_FreeStartPrediction`) reaches
     :data:`~hotrod_nlp.ident.fit_warnings.FREE_FIT_SCREEN_F`."""
     if load is None:
         steady, predicted = _fit_fixed_ic(log, model, ic="steady", load=None, **kwargs, screen=True)
@@ -1384,11 +1384,11 @@ class _Covariance:
     condition: float | None     # of J'J; None when not reached
     error: str | None           # exception type when the computation failed
     load_cov: np.ndarray | None = None   # of the load's selected increments (CV units)
-    free_start: "FreeStartPrediction | None" = None   # asked for by ic="auto" (_covariance's screen)
+    free_start: "_FreeStartPrediction | None" = None   # asked for by ic="auto" (_covariance's screen)
 
 
 @dataclass(frozen=True, eq=False)
-class FreeStartPrediction:
+class _FreeStartPrediction:
     r"""What the free-initial-state fit would reach from a steady fit, by one Gauss-Newton step.
 
     At the steady solution the residuals' sensitivities :math:`J` to every quantity the free fit
@@ -1404,8 +1404,8 @@ class FreeStartPrediction:
     residuals_free: np.ndarray
 
 
-def _free_start_prediction(J: np.ndarray, r: np.ndarray) -> FreeStartPrediction | None:
-    """The :class:`FreeStartPrediction` of sensitivities ``J`` and weighted residuals ``r`` (fitted rows
+def _free_start_prediction(J: np.ndarray, r: np.ndarray) -> _FreeStartPrediction | None:
+    """The :class:`_FreeStartPrediction` of sensitivities ``J`` and weighted residuals ``r`` (fitted rows
     only); None when they are not finite, and the free fit must then be solved to know."""
     if not (np.all(np.isfinite(J)) and np.all(np.isfinite(r))):
         return None
@@ -1414,7 +1414,7 @@ def _free_start_prediction(J: np.ndarray, r: np.ndarray) -> FreeStartPrediction 
     q = np.linalg.qr(J, mode="reduced")[0]
     gain = q @ (q.T @ r)
     sse = float(r @ r)
-    return FreeStartPrediction(sse, sse - float(gain @ gain), r - gain)
+    return _FreeStartPrediction(sse, sse - float(gain @ gain), r - gain)
 
 
 def _covariance(prob, data, w, P, p_scale, at_bound, phi_at_bound, resid, mask, stage=None,
@@ -1423,7 +1423,7 @@ def _covariance(prob, data, w, P, p_scale, at_bound, phi_at_bound, resid, mask, 
     autocorrelated residuals; a singular sensitivity system is reported, never raised.
 
     With ``screen`` (a steady fit without a load) the same sensitivity solve also gives the
-    :class:`FreeStartPrediction` of ``ic="auto"``: its right-hand side gains the columns the free
+    :class:`_FreeStartPrediction` of ``ic="auto"``: its right-hand side gains the columns the free
     fit adds, which leaves the covariance's own columns the same to the last bit (every column is
     solved on its own).
 
@@ -1534,7 +1534,7 @@ def _make_result(prob, key, data, log, best: _Solution, m, start: _StartPoint, i
                  screen: bool = False) -> FitResult:
     """The :class:`FitResult` of the solution ``best`` of the delay window of ``window`` samples from
     integer delay ``m``; with ``pv_map`` the solution is in normalised PV units, and the result in
-    the log's (its PV ``pv_log``).  With ``screen``, ``(result, FreeStartPrediction or None)``."""
+    the log's (its PV ``pv_log``).  With ``screen``, ``(result, _FreeStartPrediction or None)``."""
     model, n, nx, npar = prob.model, prob.n, prob.nx, prob.np
     names = model.parameter_names
     w = best.w
