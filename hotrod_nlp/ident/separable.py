@@ -494,16 +494,35 @@ class SeparableNLP:
         return ca.vertcat(*values), ca.MX(sp, _pick(blocks, positions))
 
     def _numeric(self, e: Element, kind: str, w, P) -> np.ndarray:
-        """The kernel ``kind`` of ``e`` evaluated at every instance on numbers: its inputs gathered by
-        numpy (one column per instance, as :func:`_gather`'s), its map built once per element."""
+        """The kernel ``kind`` of ``e`` evaluated at every instance on numbers, as the column-major vec of
+        its mapped output: its inputs gathered by numpy (one column per instance, as :func:`_gather`'s),
+        its map built once per element and evaluated through CasADi's buffer interface, which reads
+        and writes the numpy arrays in place (converting them to and from ``DM`` element by element
+        cost 0.09 s for one Jacobian map at 86 400 samples, against 0.003 s for the evaluation)."""
         key = (id(e), kind)
-        if key not in self._numeric_maps:
-            self._numeric_maps[key] = (e, self._kernel(e, kind).map(e.instances))   # e kept: its id stays its own
-        return np.asarray(self._numeric_maps[key][1](w[e.var_index].T, P[e.data_index].T))
+        found = self._numeric_maps.get(key)
+        if found is None:
+            mapped = self._kernel(e, kind).map(e.instances)
+            dense = all(mapped.sparsity_in(i).is_dense() for i in range(2)) and mapped.sparsity_out(0).is_dense()
+            found = self._numeric_maps[key] = (e, mapped, mapped.buffer() if dense else None)   # e kept: its id stays its own
+        _, mapped, buffer = found
+        # the column-major vec of (inputs, instances) is the row-major one of the gathered (instances, inputs)
+        z = np.ascontiguousarray(w[e.var_index], dtype=float).ravel()
+        d = np.ascontiguousarray(P[e.data_index], dtype=float).ravel()
+        if buffer is None:
+            k = e.instances
+            return np.asarray(mapped(z.reshape(k, -1).T, d.reshape(k, -1).T)).ravel(order="F")
+        arguments, evaluate = buffer
+        out = np.empty(mapped.nnz_out(0))
+        arguments.set_arg(0, memoryview(z))
+        arguments.set_arg(1, memoryview(d))
+        arguments.set_res(0, memoryview(out))
+        evaluate()
+        return out
 
     def values_at(self, e: Element, w, P) -> np.ndarray:
-        """:meth:`values` at ``w`` and ``P``, on numbers (no MX function built): the same kernel on the
-        same inputs, so the same numbers."""
+        """:meth:`values` at ``w`` and ``P``, on numbers (no MX function built), as the column-major vec of
+        its (outputs, instances) matrix: the same kernel on the same inputs, so the same numbers."""
         return self._numeric(e, "value", np.asarray(w, float).ravel(), np.asarray(P, float).ravel())
 
     def jacobian_times(self, elements, n_rows, w, P, V: np.ndarray) -> np.ndarray:
@@ -525,7 +544,7 @@ class SeparableNLP:
         for e in elements:
             m, nz, k = e.size_out, e.size_var, e.instances
             # the block's entry (instance i, local variable c, output r) at (i*nz + c)*m + r of its vec
-            block = self._numeric(e, "jacobian", w, P).ravel(order="F").reshape(k, nz, m)
+            block = self._numeric(e, "jacobian", w, P).reshape(k, nz, m)
             order = np.argsort(e.var_index, axis=1, kind="stable")   # each instance's columns, increasing
             instances = np.arange(k)
             acc = np.zeros((k, m, V.shape[1]))

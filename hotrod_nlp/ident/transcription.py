@@ -352,7 +352,7 @@ class ShootingProblem:
             return np.asarray(w)[self.state_columns()].T
         if P is None:
             raise ValueError("states between shooting nodes need the NLP parameters P")
-        pieces = [self._nlp.values_at(element, w, P).ravel(order="F").reshape(self.nx, -1, order="F")
+        pieces = [self._nlp.values_at(element, w, P).reshape(self.nx, -1, order="F")
                   for element in self._trajectory_elements]
         return np.hstack(pieces + [np.asarray(w, float).ravel()[self._node([self.n_nodes - 1])[0]][:, None]])
 
