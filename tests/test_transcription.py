@@ -85,6 +85,31 @@ def test_without_the_lagrangian_gradient_function_ipopt_returns_the_same_solutio
     assert built.params == without.params and built.stderr == without.stderr and built.mse == without.mse
 
 
+def test_a_solve_through_the_buffer_interface_is_the_solvers_own_call(hotrod_log):
+    """ShootingProblem.solve (numpy arrays read and written in place) against the same solver called
+    with the arrays (CasADi's conversions): the same iterate, multipliers and statistics to the
+    last bit, cold and warm from the first solve's multipliers."""
+    fit = shooting.fit(hotrod_log)
+    prob = shooting.problem_cache.get(fit.problem_key)
+    rng = np.random.default_rng(3)
+    x0 = rng.uniform(-0.5, 0.5, prob.n_w)
+    x0[:prob.np + 1] = 1.0   # scaled parameters at their start, the fraction inside its window
+    P = rng.uniform(0.5, 1.5, prob.n_P)
+    bounds = dict(lbx=np.r_[np.full(prob.np, 0.1), 0.0, np.full(prob.n_w - prob.np - 1, -np.inf)],
+                  ubx=np.r_[np.full(prob.np, 10.0), 1.0, np.full(prob.n_w - prob.np - 1, np.inf)],
+                  lbg=np.r_[np.zeros(prob.n_eq), np.zeros(prob.n_ineq)],
+                  ubg=np.r_[np.zeros(prob.n_eq), np.full(prob.n_ineq, np.inf)])
+    got, stats = prob.solve(50, x0=x0, p=P, **bounds)
+    solver = prob.solver(50)
+    expected = solver(x0=x0, p=P, **bounds)
+    for name in ("x", "f", "g", "lam_x", "lam_g"):
+        assert np.array_equal(got[name], np.array(expected[name]).ravel()), name
+    assert stats["iter_count"] == solver.stats()["iter_count"] and stats["return_status"] == solver.stats()["return_status"]
+    warm, _ = prob.solve(50, warm=True, x0=got["x"], lam_x0=got["lam_x"], lam_g0=got["lam_g"], p=P, **bounds)
+    expected = prob.solver(50, warm=True)(x0=got["x"], lam_x0=got["lam_x"], lam_g0=got["lam_g"], p=P, **bounds)
+    assert np.array_equal(warm["x"], np.array(expected["x"]).ravel())
+
+
 @pytest.mark.parametrize("model", [SOPDT, AMBIENT_DRIFT], ids=lambda m: m.name)
 def test_simulate_states_on_the_affine_map_is_the_rk4_simulation(model):
     """simulate_states runs an affine model as the recursion on its coefficients (srivc.state_scan);

@@ -745,7 +745,7 @@ class _Solver:
                  stage: "_LoadStage | None" = None, window: int = 1):
         # the solves' delay window: at most the NLP's (whose data hold that many samples more)
         self.prob, self.data, self.start, self.stage, self.window = prob, data, start, stage, int(window)
-        self.cold, self.max_iter = prob.solver(max_iter), max_iter
+        self.max_iter = max_iter
         if stage is None:
             states = prob.nx * prob.n_nodes
             self.bounds = dict(lbx=np.concatenate([start.lower, [0.0], np.full(states, -np.inf)]),
@@ -763,16 +763,13 @@ class _Solver:
         else:
             P = self.prob.parameter_vector(self.data, m, self.start.p_scale, self.stage.load_scale, self.stage.penalty)
         if duals is None:
-            solver = self.cold
-            sol = solver(x0=w_init, p=P, **self.bounds)
+            sol, stats = self.prob.solve(self.max_iter, x0=w_init, p=P, **self.bounds)
         else:
-            solver = self.prob.solver(self.max_iter, warm=True)
-            sol = solver(x0=w_init, lam_x0=duals[0], lam_g0=duals[1], p=P, **self.bounds)
-        stats = solver.stats()
+            sol, stats = self.prob.solve(self.max_iter, warm=True, x0=w_init, lam_x0=duals[0], lam_g0=duals[1],
+                                         p=P, **self.bounds)
         if duals is not None and not stats["success"]:
             return self.solve(m, w_init)
-        lam = (np.array(sol["lam_x"]).ravel(), np.array(sol["lam_g"]).ravel())
-        return _Solution(np.array(sol["x"]).ravel(), float(sol["f"]), stats, lam, P)
+        return _Solution(sol["x"], float(sol["f"][0]), stats, (sol["lam_x"], sol["lam_g"]), P)
 
     def solve_or_restart(self, m: int, w_init, duals, phi_start) -> tuple:
         """``(solution, solves)``: a solve at ``m``; when IPOPT fails, once more from the start

@@ -246,6 +246,7 @@ class ShootingProblem:
         self.nx = len(model.states)
         self.np = len(model.parameters)
         self._solvers: dict[tuple, ca.Function] = {}
+        self._buffers: dict[tuple, tuple] = {}
         self._sim_cache: dict[int, ca.Function] = {}
         self._newton = None
         t_build = _time.perf_counter()
@@ -704,11 +705,39 @@ class ShootingProblem:
                                   if warm else self._nlp.solver("multiple_shooting", options))
         return self._solvers[key]
 
+    def solve(self, max_iter: int = DEFAULT_MAX_ITER, *, warm: bool = False, **inputs) -> tuple:
+        """``(outputs, stats)``: IPOPT on this NLP (:meth:`solver`) from ``inputs`` (its input names:
+        ``x0``, ``p``, the bounds, ``lam_x0`` and ``lam_g0``; those not given take the solver's
+        defaults), every output a flat numpy array by name.
+
+        Through CasADi's buffer interface, which reads and writes the numpy arrays in place: the
+        same solve as calling the solver with them, without their conversion to and from ``DM``
+        element by element (about 0.05 s of a 0.44 s solve at 86 400 samples, 1 ms of 9 on the
+        Hot Rod)."""
+        solver = self.solver(max_iter, warm=warm)
+        key = (int(max_iter), bool(warm))
+        if key not in self._buffers:
+            self._buffers[key] = solver.buffer()
+        arguments, evaluate = self._buffers[key]
+        kept = []   # the arrays the buffer reads and writes, alive until it has run
+        for i, name in enumerate(solver.name_in()):
+            array = np.asarray(inputs.get(name, solver.default_in(i)), dtype=float).ravel()
+            if array.size == 1 and solver.nnz_in(i) != 1:
+                array = np.full(solver.nnz_in(i), array[0])   # a scalar (a default) for every entry
+            kept.append(np.ascontiguousarray(array))
+            arguments.set_arg(i, memoryview(kept[-1]))
+        outputs = {name: np.empty(solver.nnz_out(i)) for i, name in enumerate(solver.name_out())}
+        for i, name in enumerate(solver.name_out()):
+            arguments.set_res(i, memoryview(outputs[name]))
+        evaluate()
+        return outputs, arguments.stats()
+
     def release_solvers(self) -> None:
         """Drop the IPOPT solvers and hand their working memory (IPOPT's vectors, MUMPS's factors) back to
         the system; the next solve builds them again (:meth:`solver`).  At 10^6 samples that memory is
         436 MB, which the covariance's own would come on top of."""
         self._solvers.clear()
+        self._buffers.clear()
         release_free_memory()
 
     def equality_jacobian(self, w, P) -> ca.DM:
