@@ -76,6 +76,38 @@ def test_jacobian_times_is_casadi_sparse_product_to_the_last_bit(built):
     np.testing.assert_allclose(got, auto, rtol=1e-10, atol=1e-10 * np.abs(auto).max())
 
 
+def test_buffered_function_is_the_plain_call_and_keeps_one_buffer_per_thread():
+    # truth: the same CasADi function called with DM conversions; each thread evaluates many different
+    # inputs through one shared BufferedFunction, which must give every thread its own buffer (an
+    # evaluation's memory): with one buffer shared, a thread could evaluate another's inputs
+    import threading
+
+    x, d = ca.SX.sym("x", 3), ca.SX.sym("d", 2)
+    mapped = ca.Function("f", [x, d], [ca.vertcat(ca.sin(x[0]) * d[0], x[1] * x[2] + d[1])]).map(50)
+    buffered = separable.BufferedFunction(mapped)
+    rng = np.random.default_rng(2)
+    cases = [(rng.normal(size=(3, 50)), rng.normal(size=(2, 50))) for _ in range(40)]
+    expected = [np.array(mapped(z, dd)).ravel(order="F") for z, dd in cases]
+    got = {}
+    both_running = threading.Barrier(2)   # two live threads: two thread identities
+
+    def work(offset):
+        both_running.wait()
+        for j in range(offset, len(cases), 2):
+            z, dd = cases[j]
+            got[j] = buffered(z.ravel(order="F"), dd.ravel(order="F"))[0][0]
+
+    threads = [threading.Thread(target=work, args=(k,)) for k in (0, 1)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    assert len(buffered._buffers) == 2
+    assert all(np.array_equal(got[j], expected[j]) for j in range(len(cases)))
+    with pytest.raises(ValueError, match="nonzeros"):
+        buffered(np.zeros(3), np.zeros(100))
+
+
 # The assembly's own pieces against independent sums: numpy's, and CasADi's own triplet sparsity.
 
 @pytest.mark.parametrize("max_count", [1, 3, 40], ids=["single", "states-like", "parameters-like"])

@@ -41,13 +41,14 @@ unconstrained optimization of partially separable functions" (1982).
 from __future__ import annotations
 
 import ctypes
+import threading
 from collections import OrderedDict
 from dataclasses import dataclass
 
 import casadi as ca
 import numpy as np
 
-__all__ = ["Element", "HessianPair", "Kernel", "SeparableNLP", "release_free_memory", "RELEASE_MIN_VARIABLES",
+__all__ = ["BufferedFunction", "Element", "HessianPair", "Kernel", "SeparableNLP", "release_free_memory", "RELEASE_MIN_VARIABLES",
            "MAX_SUM_LAYERS", "LAYER_MIN_SHARE"]
 
 
@@ -366,6 +367,39 @@ def _sum_duplicates(blocks: list, target: np.ndarray, position: np.ndarray, n_ta
     return total
 
 
+class BufferedFunction:
+    """A CasADi function evaluated on numpy arrays in place, through its buffer interface
+    (``Function.buffer``): the arrays are read and written where they are, without the conversion to
+    and from ``DM`` element by element that a call makes (about 0.1 µs an entry: 0.09 s for one
+    Jacobian map at 86 400 samples, against 0.003 s for its evaluation).  The same evaluation, so
+    the same numbers.  One buffer per thread: a buffer holds one evaluation's memory, which two
+    threads must not share (a Dask worker may run several loops at once)."""
+
+    def __init__(self, function: ca.Function):
+        self.function = function
+        self._buffers: dict = {}
+
+    def __call__(self, *inputs) -> tuple:
+        """``(outputs, stats)``: every output's nonzeros, column-major, as a new flat array, and the
+        evaluation's statistics; ``inputs`` are the inputs' nonzeros in the same order (anything
+        ``numpy.asarray`` takes, flattened as given)."""
+        f = self.function
+        thread = threading.get_ident()
+        if thread not in self._buffers:
+            self._buffers[thread] = f.buffer()
+        arguments, evaluate = self._buffers[thread]
+        kept = [np.ascontiguousarray(np.asarray(x, dtype=float).ravel()) for x in inputs]   # alive while it runs
+        for i, array in enumerate(kept):
+            if array.size != f.nnz_in(i):
+                raise ValueError(f"{f.name()} input {i}: {array.size} numbers for {f.nnz_in(i)} nonzeros")
+            arguments.set_arg(i, memoryview(array))
+        outputs = [np.empty(f.nnz_out(i)) for i in range(f.n_out())]
+        for i, array in enumerate(outputs):
+            arguments.set_res(i, memoryview(array))
+        evaluate()
+        return outputs, arguments.stats()
+
+
 class SeparableNLP:
     r"""Objective and constraints as sums / stacks of elements, with assembled exact derivatives.
 
@@ -496,29 +530,13 @@ class SeparableNLP:
     def _numeric(self, e: Element, kind: str, w, P) -> np.ndarray:
         """The kernel ``kind`` of ``e`` evaluated at every instance on numbers, as the column-major vec of
         its mapped output: its inputs gathered by numpy (one column per instance, as :func:`_gather`'s),
-        its map built once per element and evaluated through CasADi's buffer interface, which reads
-        and writes the numpy arrays in place (converting them to and from ``DM`` element by element
-        cost 0.09 s for one Jacobian map at 86 400 samples, against 0.003 s for the evaluation)."""
+        its map built once per element and evaluated in place (:class:`BufferedFunction`)."""
         key = (id(e), kind)
-        found = self._numeric_maps.get(key)
-        if found is None:
-            mapped = self._kernel(e, kind).map(e.instances)
-            dense = all(mapped.sparsity_in(i).is_dense() for i in range(2)) and mapped.sparsity_out(0).is_dense()
-            found = self._numeric_maps[key] = (e, mapped, mapped.buffer() if dense else None)   # e kept: its id stays its own
-        _, mapped, buffer = found
+        if key not in self._numeric_maps:
+            self._numeric_maps[key] = (e, BufferedFunction(self._kernel(e, kind).map(e.instances)))   # e kept: its id stays its own
+        mapped = self._numeric_maps[key][1]
         # the column-major vec of (inputs, instances) is the row-major one of the gathered (instances, inputs)
-        z = np.ascontiguousarray(w[e.var_index], dtype=float).ravel()
-        d = np.ascontiguousarray(P[e.data_index], dtype=float).ravel()
-        if buffer is None:
-            k = e.instances
-            return np.asarray(mapped(z.reshape(k, -1).T, d.reshape(k, -1).T)).ravel(order="F")
-        arguments, evaluate = buffer
-        out = np.empty(mapped.nnz_out(0))
-        arguments.set_arg(0, memoryview(z))
-        arguments.set_arg(1, memoryview(d))
-        arguments.set_res(0, memoryview(out))
-        evaluate()
-        return out
+        return mapped(w[e.var_index], P[e.data_index])[0][0]
 
     def values_at(self, e: Element, w, P) -> np.ndarray:
         """:meth:`values` at ``w`` and ``P``, on numbers (no MX function built), as the column-major vec of

@@ -75,7 +75,7 @@ from hotrod_nlp.errors import OptionError
 from hotrod_nlp.ident import kernels
 from hotrod_nlp.ident.integrate import affine_coefficients, affine_run, delayed_inputs, rk4_piece
 from hotrod_nlp.ident.models import Model
-from hotrod_nlp.ident.separable import Element, HessianPair, SeparableNLP, release_free_memory
+from hotrod_nlp.ident.separable import BufferedFunction, Element, HessianPair, SeparableNLP, release_free_memory
 
 __all__ = ["HOLDS", "INITIAL_CONDITIONS", "HESSIANS", "DEFAULT_MAX_ITER", "AFFINE_MIN_STEPS", "PROBLEM_CACHE_SIZE",
            "PROBLEM_CACHE_SAMPLES", "ShootingProblem", "ProblemKey", "ProblemCache", "problem_cache", "get_problem",
@@ -246,7 +246,7 @@ class ShootingProblem:
         self.nx = len(model.states)
         self.np = len(model.parameters)
         self._solvers: dict[tuple, ca.Function] = {}
-        self._buffers: dict[tuple, tuple] = {}
+        self._buffers: dict[tuple, BufferedFunction] = {}
         self._sim_cache: dict[int, ca.Function] = {}
         self._newton = None
         t_build = _time.perf_counter()
@@ -710,27 +710,20 @@ class ShootingProblem:
         ``x0``, ``p``, the bounds, ``lam_x0`` and ``lam_g0``; those not given take the solver's
         defaults), every output a flat numpy array by name.
 
-        Through CasADi's buffer interface, which reads and writes the numpy arrays in place: the
-        same solve as calling the solver with them, without their conversion to and from ``DM``
-        element by element (about 0.05 s of a 0.44 s solve at 86 400 samples, 1 ms of 9 on the
-        Hot Rod)."""
-        solver = self.solver(max_iter, warm=warm)
+        Evaluated in place (:class:`~hotrod_nlp.ident.separable.BufferedFunction`): the same solve as
+        calling the solver with the arrays, without their conversion to and from ``DM`` element by
+        element (about 0.05 s of a 0.44 s solve at 86 400 samples, 1 ms of 9 on the Hot Rod)."""
         key = (int(max_iter), bool(warm))
         if key not in self._buffers:
-            self._buffers[key] = solver.buffer()
-        arguments, evaluate = self._buffers[key]
-        kept = []   # the arrays the buffer reads and writes, alive until it has run
+            self._buffers[key] = BufferedFunction(self.solver(max_iter, warm=warm))
+        solver = self._buffers[key].function
+        values = []
         for i, name in enumerate(solver.name_in()):
-            array = np.asarray(inputs.get(name, solver.default_in(i)), dtype=float).ravel()
-            if array.size == 1 and solver.nnz_in(i) != 1:
-                array = np.full(solver.nnz_in(i), array[0])   # a scalar (a default) for every entry
-            kept.append(np.ascontiguousarray(array))
-            arguments.set_arg(i, memoryview(kept[-1]))
-        outputs = {name: np.empty(solver.nnz_out(i)) for i, name in enumerate(solver.name_out())}
-        for i, name in enumerate(solver.name_out()):
-            arguments.set_res(i, memoryview(outputs[name]))
-        evaluate()
-        return outputs, arguments.stats()
+            value = np.asarray(inputs.get(name, solver.default_in(i)), dtype=float)
+            # a scalar (a default) for every entry
+            values.append(np.full(solver.nnz_in(i), float(value)) if value.size == 1 != solver.nnz_in(i) else value)
+        outputs, stats = self._buffers[key](*values)
+        return dict(zip(solver.name_out(), outputs)), stats
 
     def release_solvers(self) -> None:
         """Drop the IPOPT solvers and hand their working memory (IPOPT's vectors, MUMPS's factors) back to
