@@ -418,9 +418,9 @@ class SeparableNLP:
         elements, without the constraints' curvature (Bock 1983; positive semidefinite, and
         exact at a zero-residual optimum).
     extra_jacobians : sequence of Element, optional
-        Elements outside the NLP whose Jacobian blocks its owner assembles with
-        :meth:`stack_and_jacobian` (the covariance's residuals): their Jacobian kernels are among
-        :meth:`kernels`, so ``compile_kernels`` may compile them too.
+        Elements outside the NLP whose Jacobian its owner evaluates with :meth:`jacobian_times` (the
+        covariance's residuals): their Jacobian kernels are among :meth:`kernels`, so
+        ``compile_kernels`` may compile them too.
     pairs : sequence of HessianPair, optional
         Objective and constraint elements whose Hessian blocks are one block computed from one
         evaluation (:class:`HessianPair`); exact Hessian only.

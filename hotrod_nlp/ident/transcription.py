@@ -245,8 +245,8 @@ class ShootingProblem:
         self.n_load = -(-(n - 1) // self.load_segment) if self.load_segment > 0 else 0
         self.nx = len(model.states)
         self.np = len(model.parameters)
-        self._solvers: dict[tuple, ca.Function] = {}
-        self._buffers: dict[tuple, BufferedFunction] = {}
+        # IPOPT by (iteration limit, warm), each evaluated in place (:meth:`solve`)
+        self._solvers: dict[tuple, BufferedFunction] = {}
         self._sim_cache: dict[int, ca.Function] = {}
         self._newton = None
         t_build = _time.perf_counter()
@@ -698,11 +698,16 @@ class ShootingProblem:
         """IPOPT on this NLP with iteration limit ``max_iter``, cold or warm (:meth:`solvers`), built on
         first use: each costs about as much as the NLP's own build, and a fit whose first solve
         finds the dead time never needs the warm one."""
+        return self._buffered_solver(max_iter, warm).function
+
+    def _buffered_solver(self, max_iter: int, warm: bool) -> BufferedFunction:
+        """The solver of :meth:`solver`, built on first use, as the :meth:`solve` evaluates it."""
         key = (int(max_iter), bool(warm))
         if key not in self._solvers:
             options = _ipopt_options(self.n, key[0])
-            self._solvers[key] = (self._nlp.solver("multiple_shooting_warm", {**options, **_WARM_START_OPTIONS})
-                                  if warm else self._nlp.solver("multiple_shooting", options))
+            self._solvers[key] = BufferedFunction(
+                self._nlp.solver("multiple_shooting_warm", {**options, **_WARM_START_OPTIONS})
+                if warm else self._nlp.solver("multiple_shooting", options))
         return self._solvers[key]
 
     def solve(self, max_iter: int = DEFAULT_MAX_ITER, *, warm: bool = False, **inputs) -> tuple:
@@ -713,16 +718,14 @@ class ShootingProblem:
         Evaluated in place (:class:`~hotrod_nlp.ident.separable.BufferedFunction`): the same solve as
         calling the solver with the arrays, without their conversion to and from ``DM`` element by
         element (about 0.05 s of a 0.44 s solve at 86 400 samples, 1 ms of 9 on the Hot Rod)."""
-        key = (int(max_iter), bool(warm))
-        if key not in self._buffers:
-            self._buffers[key] = BufferedFunction(self.solver(max_iter, warm=warm))
-        solver = self._buffers[key].function
+        buffered = self._buffered_solver(max_iter, warm)
+        solver = buffered.function
         values = []
         for i, name in enumerate(solver.name_in()):
             value = np.asarray(inputs.get(name, solver.default_in(i)), dtype=float)
             # a scalar (a default) for every entry
             values.append(np.full(solver.nnz_in(i), float(value)) if value.size == 1 != solver.nnz_in(i) else value)
-        outputs, stats = self._buffers[key](*values)
+        outputs, stats = buffered(*values)
         return dict(zip(solver.name_out(), outputs)), stats
 
     def release_solvers(self) -> None:
@@ -730,7 +733,6 @@ class ShootingProblem:
         the system; the next solve builds them again (:meth:`solver`).  At 10^6 samples that memory is
         436 MB, which the covariance's own would come on top of."""
         self._solvers.clear()
-        self._buffers.clear()
         release_free_memory()
 
     def equality_jacobian(self, w, P) -> ca.DM:
