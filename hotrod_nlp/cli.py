@@ -13,16 +13,18 @@ value on extreme data) are counted and reported as one line.
 from __future__ import annotations
 
 import argparse
+import atexit
 import importlib
 import os
 import sys
+import threading
 from dataclasses import dataclass
 
 from hotrod_nlp import __version__
 from hotrod_nlp.errors import HotrodError
 from hotrod_nlp.io import numeric_warnings_counted
 
-__all__ = ["main", "COMMANDS", "Command", "build_parser"]
+__all__ = ["main", "console_main", "COMMANDS", "Command", "build_parser"]
 
 #: Exit status of a user error (bad log, bad option, an output path that cannot be written), of an
 #: I/O or memory failure during the run (a full disk, a stdout that fails, MemoryError), and of Ctrl-C (128 + SIGINT).
@@ -157,5 +159,38 @@ def main(argv=None) -> int:
     return status
 
 
+def _quick_exit_is_safe() -> bool:
+    """Whether the process may end without the interpreter's teardown: both streams flushed without
+    error, and no thread left that a normal exit would wait for (a non-daemon thread: a thread
+    pool's worker, a cluster's loop)."""
+    try:
+        sys.stdout.flush()
+        sys.stderr.flush()
+    except (OSError, ValueError, AttributeError):
+        return False
+    main_thread = threading.main_thread()
+    return not any(t is not main_thread and t.is_alive() and not t.daemon for t in threading.enumerate())
+
+
+def console_main() -> None:
+    """The ``hotrod`` program: :func:`main`, then the exit.
+
+    When :func:`_quick_exit_is_safe`, the exit handlers run (``atexit``: the compiled kernels'
+    temporary folder, logging's flush) and the process ends with ``os._exit``, skipping the
+    interpreter's teardown: freeing every module, CasADi's expression graphs and functions, and the
+    last garbage collection.  On the Hot Rod that teardown was 0.05-0.09 s of a 0.5 s ``hotrod fit``
+    (docs/fit.md).  Every output is complete before: files are written atomically
+    (:func:`~hotrod_nlp.io.outputs.write_atomic`) and both streams were just flushed.  Otherwise it
+    exits as any Python program does.  :func:`main` itself (what the tests call) never exits.
+    """
+    status = main()
+    if not _quick_exit_is_safe():
+        sys.exit(status)
+    atexit._run_exitfuncs()
+    if _quick_exit_is_safe():        # an exit handler may have written, or started a thread
+        os._exit(status)
+    sys.exit(status)
+
+
 if __name__ == "__main__":  # pragma: no cover
-    sys.exit(main())
+    console_main()

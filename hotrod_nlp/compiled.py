@@ -32,7 +32,6 @@ import hashlib
 import os
 import platform
 import shutil
-import subprocess
 import sys
 import tempfile
 import time
@@ -126,6 +125,8 @@ def build(cc: str, folder: Path, name: str, source: str, flags, timeout: float =
     if target.is_file():
         _touch(target)
         return target
+    import subprocess  # here: about 5 ms to import, and only a compile needs it
+
     with tempfile.TemporaryDirectory(dir=folder) as work:
         src = Path(work) / "source.c"
         src.write_text(source, encoding="utf-8")
@@ -176,6 +177,8 @@ def _start_background(cc: str, folder: Path, name: str, source: str, flags) -> N
     fd, src = tempfile.mkstemp(suffix=".c", prefix=f"{_family(name)}_", dir=folder)
     with os.fdopen(fd, "w", encoding="utf-8") as handle:
         handle.write(source)
+    import subprocess  # here: as in build
+
     try:
         subprocess.Popen(["sh", "-c", _BACKGROUND_SCRIPT, "sh", cc, str(folder / name), src, str(lock), *flags],
                          stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,

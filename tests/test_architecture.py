@@ -34,7 +34,9 @@ LAYERS = ("errors", "compiled", "io", "ident", "diagnosis", "tuning", "experimen
 #: imports it again fails here rather than slowing every fit down.
 #: - scipy.optimize: 0.6 s, a third of a Hot Rod diagnosis; only the diagnosis' bounded 1-D searches
 #:   (diagnosis/bounded.py: a CV transform's width, stiction's jump ratio) need it (issue 13, profiled).
-LAZY_ALLOWED = ("matplotlib", "dask", "cvxpy", "openpyxl", "importlib.metadata", "scipy.optimize")
+#: - subprocess: about 5 ms of every start-up (it pulls in locale, signal and selectors); only a compile of
+#:   native code runs a process (compiled.build, a background compile), and a warm cache compiles nothing.
+LAZY_ALLOWED = ("matplotlib", "dask", "cvxpy", "openpyxl", "importlib.metadata", "scipy.optimize", "subprocess")
 #: What ``hotrod fit`` may import before it runs (its parser built): the io and ident layers, the data checks
 #: and their noise estimator, the record-filling rule of the workflows, and no other verb's module.  The
 #: report, tuning, experiment and diagnosis layers and the heavy third-party packages must stay out: each
@@ -151,6 +153,29 @@ def test_hotrod_fit_imports_only_its_own_path():
     assert stray == [], f"hotrod fit imports {stray} at start-up"
     heavy = [m for m in modules if m.split(".")[0] in FIT_PATH_FORBIDDEN]
     assert heavy == [], f"hotrod fit imports {sorted({m.split('.')[0] for m in heavy})} at start-up"
+
+
+#: What a whole ``hotrod fit`` never imports, not even while it runs: the start-up's list, and
+#: importlib.metadata (19-28 ms: it pulls in email and zipfile; issue 13, ``python -X importtime``), which
+#: only the constrained ARX QP's OSQP option asks for.
+FIT_RUN_FORBIDDEN = FIT_PATH_FORBIDDEN + ("importlib.metadata",)
+
+
+def test_hotrod_fit_runs_without_the_lazy_packages(hotrod_path):
+    # Truth: the import rule above, on the modules a fresh interpreter holds after a whole ``hotrod fit``
+    # of the Hot Rod (its default options) -- start-up and run together.
+    probe = ("import contextlib, io, json, sys\n"
+             "from hotrod_nlp.cli import main\n"
+             "with contextlib.redirect_stdout(io.StringIO()):\n"
+             f"    status = main(['fit', {str(hotrod_path)!r}, '--json'])\n"
+             "print(json.dumps([status, sorted(sys.modules)]))\n")
+    env = dict(os.environ, PYTHONPATH=str(PACKAGE.parent))
+    done = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, env=env, timeout=300)
+    assert done.returncode == 0, done.stderr
+    status, modules = json.loads(done.stdout)
+    assert status == 0
+    loaded = sorted({p for p in FIT_RUN_FORBIDDEN for m in modules if m == p or m.startswith(p + ".")})
+    assert loaded == [], f"a whole hotrod fit imports {loaded}"
 
 
 #: Third-party packages ``hotrod diagnose`` never imports at start-up: scipy.optimize alone was 0.6 s of a

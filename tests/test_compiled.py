@@ -7,6 +7,7 @@ Truth: the module's documented rules (its docstring), checked on real compiles i
 from __future__ import annotations
 
 import ctypes
+import subprocess
 from types import SimpleNamespace
 
 import pytest
@@ -37,7 +38,7 @@ def test_a_library_is_compiled_once_and_found_again(cache, monkeypatch):
     def no_compiler(*args, **kwargs):
         raise AssertionError("compiled again")
 
-    monkeypatch.setattr(compiled.subprocess, "run", no_compiler)
+    monkeypatch.setattr(subprocess, "run", no_compiler)
     assert compiled.library("test_twice", source, FLAGS) == path  # from the cache, no compiler run
     # a key names the library instead of the source, whose text is then generated only to compile
     assert compiled.library("test_twice", lambda: pytest.fail("generated"), FLAGS, key="k1",
@@ -56,7 +57,7 @@ def test_a_failed_compile_is_not_retried(cache, monkeypatch):
         calls.append(args)
         return SimpleNamespace(returncode=1, stderr=b"still broken")
 
-    monkeypatch.setattr(compiled.subprocess, "run", failing_compiler)
+    monkeypatch.setattr(subprocess, "run", failing_compiler)
     assert compiled.library("test_broken", broken, FLAGS) is None
     assert calls == []                                          # the marker stopped a second compile
     markers[0].unlink()                                         # deleting it allows a retry

@@ -24,13 +24,14 @@ import os
 import re
 import subprocess
 import sys
+import threading
 from pathlib import Path
 
 import numpy as np
 import pytest
 
 from hotrod_nlp.io import outputs
-from hotrod_nlp.cli import main
+from hotrod_nlp.cli import _quick_exit_is_safe, main
 from hotrod_nlp.io import log_from_arrays
 from hotrod_nlp.errors import HotrodError, OptionError
 from problems.plant import VirtualHotRod, simulate_plant, staircase
@@ -502,8 +503,8 @@ def _no_success(out: str):
 
 def _hotrod(argv, *, stdout=subprocess.PIPE, shell_suffix=None, cwd=None):
     """``hotrod ARGV`` in a fresh process: (status, stdout, stderr); file descriptors as the shell gives them."""
-    cmd = [sys.executable, "-c", "import sys; from hotrod_nlp.cli import main; sys.exit(main(sys.argv[1:]))",
-           *map(str, argv)]
+    # the program as installed (the console script's entry point, with its quick exit)
+    cmd = [sys.executable, "-c", "from hotrod_nlp.cli import console_main; console_main()", *map(str, argv)]
     env = dict(os.environ, PYTHONPATH=str(ROOT))
     if shell_suffix is not None:  # e.g. ">&-": a closed stdout
         line = " ".join(f"'{c}'" for c in cmd) + " " + shell_suffix
@@ -651,6 +652,37 @@ def test_json_to_a_full_device_is_one_line_exit_1(tmp_path):
             assert status == 1, err
             assert "No space left on device" in _one_line(err)
             assert "Exception ignored" not in err
+
+
+def test_the_program_keeps_its_output_and_runs_the_exit_handlers(tmp_path, capsys):
+    # Truth: the same command run in this process by main(), which never exits: the program's quick
+    # exit (cli.console_main) must print the same JSON through a pipe and run what atexit holds.
+    path = _write_log(tmp_path / "clean.csv", *log_clean_step())
+    argv = ["arx", path, "--T", "2", "--d", "4", "--json"]
+    status, out, _ = run_cli(capsys, argv)
+    probe = ("import atexit, sys; from hotrod_nlp.cli import console_main; "
+             "atexit.register(lambda: sys.stderr.write('handler ran\\n')); console_main()")
+    done = subprocess.run([sys.executable, "-c", probe, *map(str, argv)], capture_output=True, text=True,
+                          env=dict(os.environ, PYTHONPATH=str(ROOT)))
+    assert (done.returncode, status) == (0, 0), done.stderr
+    assert json.loads(done.stdout) == json.loads(out)
+    assert done.stderr.splitlines() == ["handler ran"]
+
+
+def test_the_quick_exit_waits_for_a_running_thread():
+    # Truth: threading's own rule -- a normal exit joins every live non-daemon thread, so the quick exit
+    # (which would kill it) must not be taken while one runs, and is taken again once it has ended.
+    if not _quick_exit_is_safe():
+        pytest.skip("this test process already runs a non-daemon thread of its own")
+    release = threading.Event()
+    worker = threading.Thread(target=release.wait)
+    worker.start()
+    try:
+        assert not _quick_exit_is_safe()
+    finally:
+        release.set()
+        worker.join()
+    assert _quick_exit_is_safe()
 
 
 def test_closed_stdout_is_refused_in_one_line(tmp_path):

@@ -49,7 +49,6 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field, replace
-from importlib.metadata import PackageNotFoundError, version
 
 import numpy as np
 
@@ -671,6 +670,8 @@ def fit_arx_constrained_data(data: ArxData, *, ambient_bounds=None, gain_sign: f
 
 def _osqp_polish() -> dict:
     """OSQP's solution-polishing switch (renamed from ``polish`` to ``polishing`` in OSQP 1.0)."""
+    # imported here: importlib.metadata costs about 10 ms, and only the constrained QP asks
+    from importlib.metadata import PackageNotFoundError, version
     try:
         major = int(version("osqp").split(".")[0])
     except (PackageNotFoundError, ValueError):  # unknown version: use the old, still accepted name
