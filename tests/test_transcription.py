@@ -7,6 +7,7 @@ computation of the same map.
 
 from __future__ import annotations
 
+import casadi as ca
 import numpy as np
 import pytest
 
@@ -126,3 +127,40 @@ def test_simulate_states_on_the_affine_map_is_the_rk4_simulation(model):
     slow = prob.simulate_states(x0, p, 0.3, cv, 20, 1.0, t0=50.0)
     # the same map evaluated in another order: rounding only (states ~100-300 °F)
     np.testing.assert_allclose(fast, slow, rtol=0, atol=1e-9)
+
+
+def _own_chain_functions(problem, length):
+    """The residual, trajectory and continuity functions of an interval of ``length`` samples, each on a
+    chain of its own (its own symbols, :meth:`_run` of its own steps): how they were built before the
+    interval's chain was shared."""
+    npar, nx = problem.np, problem.nx
+    z, d, d_u, shared, p = problem._interval_symbols(length, length - 1, True)
+    states = problem._run(z[npar + 1:], p, z[npar], d_u, shared, length - 1)
+    resid = ca.vertcat(*[(problem.y_fn(shared[1] + shared[2] * x, p) - d[i]) / shared[2]
+                         for i, x in enumerate(states)])
+    residual = ca.Function("residual", [z, d], [ca.sqrt(d[length: 2 * length]) * resid * shared[2]])
+    z, d, d_u, shared, p = problem._interval_symbols(length, length - 1, False)
+    states = problem._run(z[npar + 1:], p, z[npar], d_u, shared, length - 1)
+    trajectory = ca.Function("trajectory", [z, d], [ca.vertcat(*states)])
+    z, d, d_u, shared, p = problem._interval_symbols(length, length, False)
+    z_next = ca.SX.sym("z_next", nx)
+    x_end = problem._run(z[npar + 1:], p, z[npar], d_u, shared, length)[-1]
+    continuity = ca.Function("continuity", [ca.vertcat(z, z_next), d], [x_end - z_next])
+    return residual, trajectory, continuity
+
+
+@pytest.mark.parametrize("spacing, window", [(3, 2), (4, 3), (5, 1), (16, 8)])
+def test_the_shared_interval_chain_gives_each_function_its_own_numbers(spacing, window):
+    # Truth: each function on a chain of its own (_own_chain_functions, the construction before the chain
+    # was shared), to the last bit, at a point of every input; spacing 4 is the length whose residual
+    # chain (3 steps, RK4) and continuity chain (4, affine: AFFINE_MIN_STEPS) run different maps.  The
+    # drifting ambient's right-hand side reads the time, so every data column (PV, weight, delayed CV,
+    # times, scales) reaches an output.
+    problem = transcription.ShootingProblem(AMBIENT_DRIFT, 60, node_spacing=spacing, delay_window=window)
+    shared = (problem._residual_functions(spacing)[2], problem._trajectory_function(spacing),
+              problem._continuity_function(spacing))
+    rng = np.random.default_rng(spacing)
+    for mine, own in zip(shared, _own_chain_functions(problem, spacing)):
+        assert [mine.size_in(j) for j in range(2)] == [own.size_in(j) for j in range(2)]
+        point = [rng.uniform(0.5, 1.5, own.size_in(j)) for j in range(2)]
+        np.testing.assert_array_equal(np.asarray(mine(*point)), np.asarray(own(*point)))   # tolerance 0: bit for bit

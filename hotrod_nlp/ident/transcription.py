@@ -182,6 +182,20 @@ def _ipopt_options(n: int, max_iter: int) -> dict:
     }
 
 
+@dataclass(frozen=True, eq=False)
+class _Chain:
+    """The states of one interval's chain, symbolic, for the element functions built on it
+    (:meth:`ShootingProblem._chain`): ``z`` = (p~, phi, x~_node); ``d`` the data symbols with the PV
+    and weight first (:meth:`ShootingProblem._interval_symbols`); ``shared`` = (h, x_offset,
+    x_scale) and ``p`` the physical parameters, both of them expressions of ``z`` and ``d``."""
+
+    z: ca.SX
+    d: ca.SX
+    shared: ca.SX
+    p: ca.SX
+    states: list
+
+
 class ShootingProblem:
     """The multiple-shooting NLP for one model, data length, hold and initial condition.
 
@@ -249,9 +263,11 @@ class ShootingProblem:
         self._solvers: dict[tuple, BufferedFunction] = {}
         self._sim_cache: dict[int, ca.Function] = {}
         self._newton = None
+        self._chains: dict[tuple, _Chain] = {}
         t_build = _time.perf_counter()
         self._build_interval()
         self._build_nlp()
+        self._chains.clear()      # the chains' symbols live on in the element functions that need them
         self.solver(max_iter)
         self.build_seconds = _time.perf_counter() - t_build
 
@@ -424,7 +440,7 @@ class ShootingProblem:
             return states
         fraction, s = self._delayed(phi, delayed, steps)
         x = x_offset + x_scale * z_x
-        if self._affine is not None and steps >= AFFINE_MIN_STEPS:
+        if self._affine_chain(steps):
             M, N, c = self._affine(p, fraction, h)
             for i in range(steps):
                 x = ca.mtimes(M, x) + ca.mtimes(N, ca.vertcat(s[i], s[i + 1], s[i + 2], times[i])) + c
@@ -448,6 +464,40 @@ class ShootingProblem:
         shared = d[n_pv + n_u: n_pv + n_u + 3]
         p = z[:npar] * d[n_pv + n_u + 3:]
         return z, d, d_u, shared, p
+
+    def _chain(self, length, steps) -> _Chain:
+        """The chain of ``steps`` steps (``length`` or ``length - 1``) of an interval of ``length`` samples,
+        built once per NLP build for every element function of the interval: the residuals (``length -
+        1`` steps), the trajectory, the continuity and the Hessian pair (``length``).
+
+        The shorter chain is the first ``length`` states of the longer one, on the data symbols of its own
+        layout picked out of the longer one's (the extra delayed CV and time left out), wherever both
+        run the same map (:data:`AFFINE_MIN_STEPS`): the same expressions as a chain of its own, so the
+        same functions, built for a quarter of the symbolic work (the Hot Rod's NLP build: about 20 ms
+        of 80)."""
+        key = (int(length), int(steps))
+        found = self._chains.get(key)
+        if found is not None:
+            return found
+        npar = self.np
+        if steps == length - 1 and self._affine_chain(steps) == self._affine_chain(length):
+            full = self._chain(length, length)
+            n_pv, window = 2 * length, self.delay_window
+            delayed_full = length + window + 1
+            delayed = steps + window + 1 if steps else 0
+            # this chain's layout (_interval_symbols): PV and weight, delayed CV, times, then the rest
+            d = ca.vertcat(full.d[:n_pv + delayed], full.d[n_pv + delayed_full: n_pv + delayed_full + steps],
+                           full.d[n_pv + delayed_full + length:])
+            found = _Chain(full.z, d, full.shared, full.p, full.states[:length])
+        else:
+            z, d, d_u, shared, p = self._interval_symbols(length, steps, True)
+            found = _Chain(z, d, shared, p, self._run(z[npar + 1:], p, z[npar], d_u, shared, steps))
+        self._chains[key] = found
+        return found
+
+    def _affine_chain(self, steps) -> bool:
+        """Whether a chain of ``steps`` steps runs on the affine map's coefficients (:meth:`_run`)."""
+        return self._affine is not None and steps >= AFFINE_MIN_STEPS
 
     def _interval_data(self, starts, length, steps, with_pv):
         """The data index rows matching :meth:`_interval_symbols`."""
@@ -476,11 +526,11 @@ class ShootingProblem:
         """``(residual2, residual_root, residual)`` of an interval of ``length`` samples (z = (p~, phi,
         x~_node)): the weighted squared residuals, their square roots (Gauss-Newton) and the weighted
         residuals in PV units (the covariance)."""
-        npar = self.np
-        z, d, d_u, shared, p = self._interval_symbols(length, length - 1, True)
-        states = self._run(z[npar + 1:], p, z[npar], d_u, shared, length - 1)
-        x_offset, x_scale = shared[1], shared[2]
-        resid = ca.vertcat(*[(self.y_fn(x_offset + x_scale * x, p) - d[i]) / x_scale for i, x in enumerate(states)])
+        chain = self._chain(length, length - 1)
+        z, d, p = chain.z, chain.d, chain.p
+        x_offset, x_scale = chain.shared[1], chain.shared[2]
+        resid = ca.vertcat(*[(self.y_fn(x_offset + x_scale * x, p) - d[i]) / x_scale
+                             for i, x in enumerate(chain.states)])
         weight = d[length: 2 * length]
         return (ca.Function("residual2", [z, d], [ca.dot(weight, resid**2)]),
                 ca.Function("residual_root", [z, d], [ca.sqrt(weight) * resid]),
@@ -527,10 +577,9 @@ class ShootingProblem:
 
     def _trajectory_function(self, length):
         """The scaled states of an interval of ``length`` samples from its node (z = (p~, phi, x~_node))."""
-        npar = self.np
-        z, d, d_u, shared, p = self._interval_symbols(length, length - 1, False)
-        states = self._run(z[npar + 1:], p, z[npar], d_u, shared, length - 1)
-        return ca.Function("trajectory", [z, d], [ca.vertcat(*states)])
+        chain = self._chain(length, length - 1)
+        # d without the PV and weight: the layout of _interval_symbols(length, length - 1, False)
+        return ca.Function("trajectory", [chain.z, chain.d[2 * length:]], [ca.vertcat(*chain.states)])
 
     def _make_trajectory_elements(self):
         """The elements whose values are the scaled states at every sample (nx x n, with the last node's),
@@ -547,11 +596,11 @@ class ShootingProblem:
 
     def _continuity_function(self, length):
         """x_end(x_node) - x_next over an interval of ``length`` samples, scaled."""
-        npar, nx = self.np, self.nx
-        z_node, d, d_u, shared, p = self._interval_symbols(length, length, False)
-        z_next = ca.SX.sym("z_next", nx)
-        x_end = self._run(z_node[npar + 1:], p, z_node[npar], d_u, shared, length)[-1]
-        return ca.Function("continuity", [ca.vertcat(z_node, z_next), d], [x_end - z_next])
+        chain = self._chain(length, length)
+        z_next = ca.SX.sym("z_next", self.nx)
+        # d without the PV and weight: the layout of _interval_symbols(length, length, False)
+        return ca.Function("continuity", [ca.vertcat(chain.z, z_next), chain.d[2 * length:]],
+                           [chain.states[-1] - z_next])
 
     def _continuity_element(self):
         """x_node+1 = the interval map run over the shooting interval from x_node, scaled, one element
@@ -573,11 +622,10 @@ class ShootingProblem:
         """``(residual2; continuity)`` of an interval of ``length`` samples from one chain of states, for
         its Hessian block (:class:`~hotrod_nlp.ident.separable.HessianPair`): z = (p~, phi, x~_node,
         x~_node+1), d = (pv, weight, u's, t's, h, x_offset, x_scale, p_scale)."""
-        npar, nx = self.np, self.nx
-        z_node, d, d_u, shared, p = self._interval_symbols(length, length, True)
-        z_next = ca.SX.sym("z_next", nx)
-        states = self._run(z_node[npar + 1:], p, z_node[npar], d_u, shared, length)
-        x_offset, x_scale = shared[1], shared[2]
+        chain = self._chain(length, length)
+        z_node, d, p, states = chain.z, chain.d, chain.p, chain.states
+        z_next = ca.SX.sym("z_next", self.nx)
+        x_offset, x_scale = chain.shared[1], chain.shared[2]
         resid = ca.vertcat(*[(self.y_fn(x_offset + x_scale * x, p) - d[i]) / x_scale
                              for i, x in enumerate(states[:length])])
         squared = ca.dot(d[length: 2 * length], resid**2)
