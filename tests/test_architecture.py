@@ -157,8 +157,9 @@ def test_hotrod_fit_imports_only_its_own_path():
 
 #: What a whole ``hotrod fit`` never imports, not even while it runs: the start-up's list, and
 #: importlib.metadata (19-28 ms: it pulls in email and zipfile; issue 13, ``python -X importtime``), which
-#: only the constrained ARX QP's OSQP option asks for.
-FIT_RUN_FORBIDDEN = FIT_PATH_FORBIDDEN + ("importlib.metadata",)
+#: only the constrained ARX QP's OSQP option asks for; and numpy.ma (10-14 ms), which numpy.median and
+#: numpy.unique import on their first call (the fit path takes both from hotrod_nlp.io.sample_stats).
+FIT_RUN_FORBIDDEN = FIT_PATH_FORBIDDEN + ("importlib.metadata", "numpy.ma")
 
 
 def test_hotrod_fit_runs_without_the_lazy_packages(hotrod_path):

@@ -56,6 +56,7 @@ from typing import Callable
 import numpy as np
 
 from hotrod_nlp.diagnosis.noise import pv_resolution
+from hotrod_nlp.io import median
 
 __all__ = [
     "white_noise_sd",
@@ -166,7 +167,7 @@ def white_noise_sd(x) -> float:
     if x.size < 5:
         return 0.0
     d2 = np.diff(x, 2)
-    return float(1.4826 * np.median(np.abs(d2 - np.median(d2))) / np.sqrt(6.0))
+    return float(1.4826 * median(np.abs(d2 - median(d2))) / np.sqrt(6.0))
 
 
 def _runs(flags) -> np.ndarray:
@@ -482,7 +483,7 @@ def _compression_check(t, pv, resolution):
     if steps < COMPRESSION_MIN_STEPS or steps < 0.5 * moving.size:
         return []
     jumps = np.abs(step[moving[held_before]])
-    typical = float(np.median(jumps))
+    typical = median(jumps)
     # Whole-degree logging also holds and jumps, but by one resolution step; compression jumps by its deadband.
     if resolution > 0 and typical < 3.0 * resolution:
         return []
@@ -543,7 +544,7 @@ def controller_law(cv, pv, sp=None, cv_limits=None):
     tol = LIMIT_TOLERANCE * max(hi - lo, 1e-12)
     inside = (np.abs(cv - lo) > tol) & (np.abs(cv - hi) > tol)
     keep = inside[k] & inside[k - 1]
-    centre = float(np.median(moves[keep])) if keep.any() else 0.0
+    centre = median(moves[keep]) if keep.any() else 0.0
     deviation = float(np.quantile(np.abs(moves[keep] - centre), CLOSED_LOOP_SCALE_QUANTILE)) if keep.any() else 0.0
     if deviation <= 0:
         return None

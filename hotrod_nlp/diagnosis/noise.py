@@ -14,6 +14,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from hotrod_nlp.io import median, unique
+
 __all__ = ["pv_resolution", "noise_variance", "noise_floor", "ON_GRID_FRACTION", "DISTINCT_FRACTION",
            "QUANTISED_NOISE_FRACTION"]
 
@@ -39,7 +41,7 @@ def pv_resolution(pv) -> float:
     q is the smallest spacing between distinct PV values, accepted when (almost)
     every value is an integer multiple of it (a PLC logging whole degrees gives q = 1).
     """
-    values = np.unique(np.asarray(pv, float))
+    values = unique(np.asarray(pv, float))
     if values.size < 3:
         return 0.0
     gaps = np.diff(values)
@@ -63,7 +65,7 @@ def noise_variance(residuals, resolution: float = 0.0) -> float:
     if d.size < 2:
         return float("nan")
     # the MAD is blind to the few large jumps where the model error moves fast
-    mad = float(np.median(np.abs(d - np.median(d))))
+    mad = median(np.abs(d - median(d)))
     robust = (_MAD_TO_SD * mad) ** 2 / 2.0
     plain = float(np.var(d)) / 2.0
     # rounding noise on a whole-degree PV makes diff(e) take few values, so the MAD can be 0: use the plain estimate

@@ -34,7 +34,7 @@ from hotrod_nlp import compiled
 from hotrod_nlp.errors import FitError, OptionError
 from hotrod_nlp.ident.arx import (MIN_REGRESSION_ROWS, REPEATED_POLE_SPLIT, REPEATED_RATE_RTOL, ArxData, ArxResult,
                                   fit_arx_constrained_data, fit_arx_data, whole_samples)
-from hotrod_nlp.io import require_excitation
+from hotrod_nlp.io import median, require_excitation, unique
 
 __all__ = ["ArxCandidate", "ArxSearch", "search_arx", "search_arx_checked", "detect_gain_sign", "step_features",
            "default_search_ranges", "native_available", "CONSTRAINED_SEARCH_COUNT", "NO_STEP_GRID",
@@ -231,11 +231,11 @@ def step_features(log) -> dict | None:
         return None
     j0 = int(changes[0])
     pre = pv[:j0]
-    base = float(np.median(pre))
+    base = median(pre)
     steps = np.abs(np.diff(pv))
     steps = steps[steps > 0]
     band = max(float(np.max(np.abs(pre - base))), 0.5 * float(steps.min()) if steps.size else 0.0)
-    final = float(np.median(pv[-max(1, pv.size // _FINAL_FRACTION_DIVISOR):]))
+    final = median(pv[-max(1, pv.size // _FINAL_FRACTION_DIVISOR):])
     total = final - base
     if abs(total) <= _RESPONSE_BANDS * band or abs(total) == 0.0:
         return None
@@ -508,7 +508,7 @@ def _grid_mse_1s(cv, pv, gain, tau1, tau2, dead, ambient, h):
     g0, g1 = K * (1 - pf), K * (pf - p)           # weights of u[k-m] and u[k-m-1] in x[k+1]
     du = cv - cv[0]
     base = ambient + gain * cv[0]
-    shifts = np.unique(m)
+    shifts = unique(m)
     groups = [np.flatnonzero(m == shift) for shift in shifts]
     funcs = _native()
     if funcs is not None:

@@ -81,7 +81,7 @@ from hotrod_nlp.ident.models import DEAD_TIME, PV_UNIT_POWERS, SOPDT, Model
 from hotrod_nlp.ident.transcription import (DEFAULT_MAX_ITER, HOLDS, INITIAL_CONDITIONS, PROBLEM_CACHE_SIZE,
                                             ProblemCache, ProblemKey, ShootingProblem, cached_problems, get_problem,
                                             problem_cache)
-from hotrod_nlp.io import require_excitation
+from hotrod_nlp.io import require_excitation, unique
 
 __all__ = [
     "cached_problems",
@@ -618,7 +618,7 @@ def _integrating_start(log) -> dict:
     n, h = len(pv), float(log.sample_period)
     t = time_ - time_[0]
     taus = np.geomspace(h, max(_INTEGRATING_START_LONGEST_LAG * t[-1], 2 * h), _INTEGRATING_START_LAGS)
-    delays = np.unique(np.round(np.linspace(0, _integer_delay_cap(cv, n), _INTEGRATING_START_DELAYS)).astype(int))
+    delays = unique(np.round(np.linspace(0, _integer_delay_cap(cv, n), _INTEGRATING_START_DELAYS)).astype(int))
     best = None
     for tau in taus:
         lagged = _first_order_lag(cv, math.exp(-h / tau))

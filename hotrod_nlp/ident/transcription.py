@@ -76,6 +76,7 @@ from hotrod_nlp.ident import kernels
 from hotrod_nlp.ident.integrate import affine_coefficients, affine_run, delayed_inputs, rk4_piece
 from hotrod_nlp.ident.models import Model
 from hotrod_nlp.ident.separable import BufferedFunction, Element, HessianPair, SeparableNLP, release_free_memory
+from hotrod_nlp.io import unique
 
 __all__ = ["HOLDS", "INITIAL_CONDITIONS", "HESSIANS", "DEFAULT_MAX_ITER", "AFFINE_MIN_STEPS", "PROBLEM_CACHE_SIZE",
            "PROBLEM_CACHE_SAMPLES", "ShootingProblem", "ProblemKey", "ProblemCache", "problem_cache", "get_problem",
@@ -399,7 +400,7 @@ class ShootingProblem:
         """``[(length, intervals)]``: the shooting intervals grouped by their number of samples (all
         :attr:`node_spacing` long but perhaps the last)."""
         kinds = [(int(length), np.flatnonzero(self.interval_length == length))
-                 for length in np.unique(self.interval_length)]
+                 for length in unique(self.interval_length)]
         # in interval order, so that stacked residuals are in sample order
         return sorted(kinds, key=lambda kind: kind[1][0])
 

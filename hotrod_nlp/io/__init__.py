@@ -15,6 +15,7 @@
 - :mod:`hotrod_nlp.io.units`     -- the one time-unit table
 - :mod:`hotrod_nlp.io.outputs`   -- atomic output files that never overwrite the inputs the caller names; JSON values
 - :mod:`hotrod_nlp.io.streams`   -- solvers' stdout sent to stderr; numeric RuntimeWarnings counted as one line
+- :mod:`hotrod_nlp.io.sample_stats` -- ``numpy.median`` and ``numpy.unique`` without importing ``numpy.ma``
 
 Imports nothing from the other layers (only :mod:`hotrod_nlp.errors`).  The other
 layers import the names below from ``hotrod_nlp.io``, never from its modules, so the
@@ -28,10 +29,11 @@ from hotrod_nlp.io.log import UNIFORM_TOLERANCE, Log, log_from_arrays, require_e
 from hotrod_nlp.io.outputs import (ProtectedFiles, check_output_dir, output_lock, same_file, staged_files, to_jsonable,
                                    write_atomic)
 from hotrod_nlp.io.readers import read_log, read_log_segments, read_long_log
+from hotrod_nlp.io.sample_stats import median, unique
 from hotrod_nlp.io.streams import numeric_warnings_counted, solver_output_to_stderr
 
 __all__ = ["Log", "read_log", "read_log_segments", "read_long_log", "log_from_arrays", "require_excitation",
            "require_rows", "TIME_ALIASES", "CV_ALIASES", "PV_ALIASES", "SP_ALIASES", "SENTINELS", "DROPOUT_VALUES",
            "find_dropouts", "JITTER_TOLERANCE",
            "UNIFORM_TOLERANCE", "write_atomic", "ProtectedFiles", "same_file", "to_jsonable", "check_output_dir",
-           "output_lock", "staged_files", "solver_output_to_stderr", "numeric_warnings_counted"]
+           "output_lock", "staged_files", "solver_output_to_stderr", "numeric_warnings_counted", "median", "unique"]

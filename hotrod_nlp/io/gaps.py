@@ -23,6 +23,7 @@ import numpy as np
 from hotrod_nlp.errors import LogError
 from hotrod_nlp.io.dropouts import find_dropouts
 from hotrod_nlp.io.log import MIN_SAMPLES, UNIFORM_TOLERANCE, Log, first_disorder
+from hotrod_nlp.io.sample_stats import median, unique
 
 __all__ = ["to_segments", "regularize", "resample", "mask_sentinels", "longest", "gap_runs", "SENTINELS",
            "JITTER_TOLERANCE", "SHORTEST_STEP_FACTOR", "MIN_SINGLE_STEP_SHARE", "MAX_GRID_GROWTH", "MAX_GRID_SLACK",
@@ -126,7 +127,7 @@ def _mask_dropouts(path, lines, pv, opts, notes):
     if not drop.any():
         return pv, None
     first = int(np.flatnonzero(drop)[0])
-    values = ", ".join(f"{v:g}" for v in np.unique(pv[drop]))
+    values = ", ".join(f"{v:g}" for v in unique(pv[drop]))
     notes.append(f"warning: {int(drop.sum())} PV dropout(s) (value {values} far outside the neighbouring samples) "
                  f"masked as gaps and filled from the nearest valid sample, first on line {int(lines[first])} "
                  "(keep them with --keep-dropouts)")
@@ -223,10 +224,10 @@ def _nominal_period(step, tol):
     has mostly single intervals, so the shorter candidate must explain at least
     :data:`MIN_SINGLE_STEP_SHARE` of the intervals as single steps.
     """
-    period = float(np.median(step))
+    period = median(step)
     k, off = _misfits(step, period, tol)
     if off.any():
-        shortest = float(np.median(step[step <= SHORTEST_STEP_FACTOR * step.min()]))
+        shortest = median(step[step <= SHORTEST_STEP_FACTOR * step.min()])
         k2, off2 = _misfits(step, shortest, tol)
         if off2.sum() < off.sum() and np.count_nonzero(k2 == 1) >= MIN_SINGLE_STEP_SHARE * k2.size:
             period, k, off = shortest, k2, off2

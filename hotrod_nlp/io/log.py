@@ -13,6 +13,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from hotrod_nlp.errors import LogError
+from hotrod_nlp.io.sample_stats import median
 
 __all__ = ["Log", "log_from_arrays", "require_excitation", "require_rows", "require_finite", "first_disorder",
            "UNIFORM_TOLERANCE",
@@ -240,7 +241,7 @@ def _require_uniform(t, names, where) -> None:
     """Refuse a time axis with an interval more than :data:`UNIFORM_TOLERANCE` off the median one."""
     step = np.diff(t)
     period = (t[-1] - t[0]) / (t.size - 1)
-    reference = float(np.median(step))  # the first interval unlike most is the one reported
+    reference = median(step)  # the first interval unlike most is the one reported
     off = (np.abs(step - reference) > UNIFORM_TOLERANCE * reference)
     if off.any():
         i = int(np.flatnonzero(off)[0]) + 1
