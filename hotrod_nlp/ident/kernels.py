@@ -37,7 +37,7 @@ contraction, so a fit agrees with the virtual machine's to round-off (bit for bi
 tests/test_kernels.py asserts 1e-9).
 
 The cache key is the kernels' value functions (serialised), the derivation code of
-:mod:`~hotrod_nlp.ident.separable`, each kernel's kind, Hessian recipe and sizes, CasADi's version
+:mod:`~hotrod_nlp.ident.separable` (its code objects), each kernel's kind, Hessian recipe and sizes, CasADi's version
 and the flags: deriving the derivative kernels and generating the C text (0.15 s for the SOPDT) are
 left for when a compile is needed.
 """
@@ -45,8 +45,8 @@ left for when a compile is needed.
 from __future__ import annotations
 
 import hashlib
-import inspect
 import os
+import types
 
 import casadi as ca
 import numpy as np
@@ -117,8 +117,8 @@ def _digest(kernels) -> str:
     """:func:`_fingerprint`'s hash of ``kernels``."""
     digest = hashlib.sha256()
     digest.update(ca.__version__.encode())
-    digest.update(inspect.getsource(separable._derive_jacobian).encode())
-    digest.update(inspect.getsource(separable._derive_block).encode())
+    digest.update(_code_text(separable._derive_jacobian.__code__).encode())
+    digest.update(_code_text(separable._derive_block.__code__).encode())
     serialised: dict = {}
     for k in kernels:
         e = k.element
@@ -128,6 +128,14 @@ def _digest(kernels) -> str:
         residual = serialised.get(id(e.residual), "") if e.residual is not None else ""
         digest.update(f"{k.kind}|{k.recipe}|{k.sizes()}|{serialised[id(e.function)]}|{residual}\n".encode())
     return digest.hexdigest()
+
+
+def _code_text(code: types.CodeType) -> str:
+    """What a function computes, as text: its bytecode, names and constants, nested code included (the
+    source itself through ``inspect.getsource`` tokenised the module: 5-9 ms of every ``hotrod fit``'s
+    first NLP).  Not ``marshal.dumps``, whose bytes depend on reference counts."""
+    consts = [_code_text(c) if isinstance(c, types.CodeType) else repr(c) for c in code.co_consts]
+    return "|".join([code.co_code.hex(), repr(code.co_names), repr(code.co_varnames), *consts])
 
 
 def _source(kernels) -> str:
