@@ -325,7 +325,12 @@ def cli_wall(arguments, repeats, fresh_folder=False):
     untimed run first to fill it; ``fresh_folder``: each run in an empty temporary folder (``hotrod
     demo`` writes its report there)."""
     exe = Path(sys.executable).with_name("hotrod")
-    command = [str(exe), *map(str, arguments)]
+    return dict(process_wall([str(exe), *map(str, arguments)], repeats, fresh_folder),
+                command="hotrod " + " ".join(map(str, arguments)))
+
+
+def process_wall(command, repeats, fresh_folder=False):
+    """Wall seconds of the process ``command`` as :func:`cli_wall` times it."""
     seconds, status, tail = [], None, ""
     with tempfile.TemporaryDirectory() as cache:
         env = {k: v for k, v in CALLER_ENVIRONMENT.items() if k != "PYTHONDONTWRITEBYTECODE"}
@@ -338,7 +343,7 @@ def cli_wall(arguments, repeats, fresh_folder=False):
                 if run:   # the first run fills the bytecode cache
                     seconds.append(_clock.perf_counter() - began)
             status, tail = done.returncode, (done.stderr or "").strip().splitlines()[-1:] or [""]
-    return dict(command="hotrod " + " ".join(map(str, arguments)), median=statistics.median(seconds),
+    return dict(command=" ".join(map(str, command)), median=statistics.median(seconds),
                 all=seconds, status=status, stderr=tail[0] if status else "")
 
 
@@ -528,6 +533,10 @@ def main(argv=None) -> int:
                   "default) solves a second, free-initial-state fit only when the steady fit's prediction of its F "
                   "statistic reaches FREE_FIT_SCREEN_F (not on the Hot Rod: F 0.59); `--ic steady` makes one fit; "
                   "`hotrod demo` runs in an empty folder each time (it writes its report there).", ""]
+        floor = process_wall([sys.executable, "-c", "import numpy, casadi"], repeats)
+        lines.append(f"- the floor, `python -c \"import numpy, casadi\"` (the interpreter and the two packages "
+                     f"every fit needs; issue 13 counted 0.12 s for their imports): median {floor['median']:.3f} s "
+                     "of " + ", ".join(f"{s:.3f}" for s in floor["all"]) + ".")
         for arguments, target, fresh in CLI_TARGETS:
             cli = cli_wall(arguments, repeats, fresh)
             verdict = (("met" if cli["median"] <= target else "NOT met") if cli["status"] == 0
