@@ -61,6 +61,19 @@ def test_hotrod_optimum_value(hotrod_fit):
     assert hotrod_fit.params["gain"] == pytest.approx(3.77551, rel=1e-5)
 
 
+def test_a_start_at_the_optimum_is_solved_warm_to_the_same_optimum(hotrod_log, hotrod_fit, monkeypatch):
+    # Truth: the same fit with its first solve cold (IPOPT's own start, mu_init 0.1), from the same
+    # SRIVC start: the same optimum within IPOPT's tolerance (tol 1e-9 on the scaled NLP; measured
+    # 1.2e-9 relative at most), reached in fewer iterations (measured 3 against 7)
+    monkeypatch.setattr(shooting, "_start_is_optimum", lambda *args: False)
+    cold = shooting.fit(hotrod_log)
+    assert cold.success and hotrod_fit.success
+    for k in PARAMS:
+        assert hotrod_fit.params[k] == pytest.approx(cold.params[k], rel=1e-7), k
+    assert hotrod_fit.mse == pytest.approx(cold.mse, rel=1e-10)
+    assert hotrod_fit.solver.iterations < cold.solver.iterations
+
+
 def test_transcription_matches_exact_simulator():
     """The interval map (two RK4 pieces split at the delayed switch) against the exact plant."""
     plant = VirtualHotRod(dead_time=17.37, noise_sd=0.0, resolution=0.0)

@@ -181,15 +181,16 @@ def test_continuous_start_names(hotrod_log, hotrod_srivc):
         srivc.srivc(hotrod_log, 3)
 
 
-def test_choose_start_keeps_the_arx_start_on_the_hotrod(hotrod_log):
-    # the Hot Rod's outputs must not change: the ARX start's mse_1s there is 0.219 (the coarse start
-    # grid), SRIVC's 0.1936, a ratio 1.13 below START_PREFERENCE_RATIO; a poor ARX start (MSE 10x)
-    # gives way to SRIVC
+def test_choose_start_takes_the_start_of_lower_mse(hotrod_log):
+    # Truth: the two MSEs compared.  The Hot Rod's coarse-grid ARX start simulates to 0.219 and SRIVC's
+    # to 0.1936 (HOTROD_MSE, the shooting fit's optimum, rel 1e-4), so SRIVC's start is taken; an ARX
+    # start that simulated better than SRIVC's converged estimate would be kept
     arx_start = {"gain": 3.78, "tau1": 170.0, "tau2": 43.0, "dead_time": 19.0, "ambient": 76.2}
     start, source, res = srivc.choose_start(hotrod_log, "sopdt", arx_start, 0.219)
-    assert source == "arx" and start is arx_start and res.mse == pytest.approx(HOTROD_MSE, rel=1e-4)
-    start, source, _ = srivc.choose_start(hotrod_log, "sopdt", arx_start, 10 * HOTROD_MSE)
+    assert res.mse == pytest.approx(HOTROD_MSE, rel=1e-4)
     assert source == "srivc" and start["gain"] == pytest.approx(HOTROD_GAIN, rel=1e-3)
+    start, source, _ = srivc.choose_start(hotrod_log, "sopdt", arx_start, 0.999 * res.mse)
+    assert source == "arx" and start is arx_start
 
 
 def test_result_dict_and_summary(hotrod_log):

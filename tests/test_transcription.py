@@ -75,12 +75,14 @@ def test_without_the_lagrangian_gradient_function_ipopt_returns_the_same_solutio
     CasADi's default, the function built)."""
     assert transcription._ipopt_options(100, 10)["no_nlp_grad"] is True
     shooting.problem_cache.clear()
-    # one-sample delay windows: the search re-solves warm from each solution's multipliers
-    without = shooting.fit(hotrod_log, delay_window=1)
+    # one-sample delay windows from a dead time four samples short: the search re-solves warm from
+    # each solution's multipliers
+    start = {"gain": 3.78, "tau1": 170.0, "tau2": 41.0, "ambient": 76.4, "dead_time": 16.0}
+    without = shooting.fit(hotrod_log, delay_window=1, start=start)
     original = transcription._ipopt_options
     monkeypatch.setattr(transcription, "_ipopt_options", lambda n, m: {**original(n, m), "no_nlp_grad": False})
     shooting.problem_cache.clear()
-    built = shooting.fit(hotrod_log, delay_window=1)
+    built = shooting.fit(hotrod_log, delay_window=1, start=start)
     shooting.problem_cache.clear()   # no NLP with the test's solvers left for another test
     assert len(built.delay_search) > 1   # warm re-solves were made
     assert built.params == without.params and built.stderr == without.stderr and built.mse == without.mse

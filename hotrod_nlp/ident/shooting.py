@@ -503,9 +503,10 @@ def _prepare(log, weights) -> _Data:
     return _Data(time_, cv, pv, weight, h, time_[:-1] - time_[0], x_offset, x_scale, 1.0)
 
 
-def _arx_start(log, model: Model, *, ic: str = "steady", load=None) -> dict:
-    """Start values from the automated ARX fit (the worksheet method, T and d searched), or from
-    SRIVC (:func:`hotrod_nlp.ident.srivc.choose_start`) when its simulated MSE is clearly lower.
+def _arx_start(log, model: Model, *, ic: str = "steady", load=None) -> tuple:
+    """``(start, source)``: start values from the automated ARX fit (the worksheet method, T and d
+    searched; ``source`` "arx"), or from SRIVC (:func:`hotrod_nlp.ident.srivc.choose_start`;
+    "srivc") when its simulated MSE is lower ("integrating" and "crude" for the others).
 
     ``log`` has been checked by :func:`fit` (``require_excitation``).  An integrating model
     starts from :func:`_integrating_start` instead (an ARX model of a lag process says nothing
@@ -514,7 +515,7 @@ def _arx_start(log, model: Model, *, ic: str = "steady", load=None) -> dict:
     or a record that starts in a transient (docs/arx.md, "SRIVC").
     """
     if model.integrating:
-        return _integrating_start(log)
+        return _integrating_start(log), "integrating"
     # A coarse (T, d) grid is enough for a start (the full search is `hotrod arx --auto`):
     # about 8 x 8 candidates instead of every pair, which matters on long records.
     T_all, d_all, _ = arx_search.default_search_ranges(log)
@@ -522,21 +523,22 @@ def _arx_start(log, model: Model, *, ic: str = "steady", load=None) -> dict:
     d_values = sorted({int(round(v)) for v in np.linspace(d_all[0], d_all[-1], _START_GRID_POINTS)})
     # the search takes the gain's sign from the data: a reverse-acting process (the PV falls when
     # the CV rises) starts from a negative gain
-    arx_mse = math.inf
+    arx_mse, source = math.inf, "arx"
     try:
         best = _searched_arx(log, T_values, d_values)
         start, arx_mse = dict(best.continuous_start()), float(best.mse_1s)
     except HotrodError:
         # no physical ARX model on any (T, d): a crude start from the record itself
         start = _crude_start(log, arx_search.detect_gain_sign(log, T_values, d_values))
+        source = "crude"
     start = _arx_shape_for(model, start)
     # SRIVC is sound on PRBS, closed-loop and short-move data, where the ARX search is not; the
-    # ARX start is kept unless SRIVC's simulated MSE is lower by more than its preference ratio,
-    # so a log on which ARX starts well (the Hot Rod) keeps its start and its fit bit for bit.
+    # start of lower simulated MSE is taken (srivc.START_PREFERENCE_RATIO), and a converged SRIVC start
+    # of the model itself is its optimum already, from which the first solve starts warm
     segment = load if load is None or isinstance(load, str) else float(load)
-    start, _source, _res = srivc.choose_start(log, model, start, arx_mse, load_segment=segment,
+    chosen, picked, _res = srivc.choose_start(log, model, start, arx_mse, load_segment=segment,
                                               ic="free" if ic == "free" else "steady")
-    return start
+    return chosen, picked if picked == "srivc" else source
 
 
 # The last ARX search's (log, grid, best): the steady and free fits of ``ic="auto"`` and the
@@ -742,10 +744,12 @@ class _Solver:
     """IPOPT solves of one fit: data, scales and bounds fixed; integer delay and start point vary."""
 
     def __init__(self, prob: ShootingProblem, data: _Data, start: _StartPoint, max_iter: int,
-                 stage: "_LoadStage | None" = None, window: int = 1):
+                 stage: "_LoadStage | None" = None, window: int = 1, at_optimum: bool = False):
         # the solves' delay window: at most the NLP's (whose data hold that many samples more)
         self.prob, self.data, self.start, self.stage, self.window = prob, data, start, stage, int(window)
         self.max_iter = max_iter
+        # the start is already the optimum (_start_is_optimum): the first solve starts warm, once
+        self._warm_first = bool(at_optimum)
         if stage is None:
             states = prob.nx * prob.n_nodes
             self.bounds = dict(lbx=np.concatenate([start.lower, [0.0], np.full(states, -np.inf)]),
@@ -757,7 +761,15 @@ class _Solver:
 
     def solve(self, m: int, w_init, duals=None) -> _Solution:
         """Solve at integer delay ``m`` from ``w_init`` (warm from ``duals`` when given; a warm start
-        that fails is retried cold before anyone calls it a failure)."""
+        that fails is retried cold before anyone calls it a failure).
+
+        The first solve from a start that is already the optimum (``at_optimum``) starts warm too,
+        with zero multipliers: IPOPT's small barrier parameter then confirms the optimum instead of
+        walking the central path to it from ``mu_init`` 0.1 (the Hot Rod: 3 iterations instead of 7,
+        the same optimum to 9 digits; docs/fit.md)."""
+        if duals is None and self._warm_first:
+            self._warm_first = False
+            duals = (np.zeros(self.bounds["lbx"].size), np.zeros(self.bounds["lbg"].size))
         if self.stage is None:
             P = self.prob.parameter_vector(self.data, m, self.start.p_scale)
         else:
@@ -925,8 +937,9 @@ def _fit_fixed_ic(log, model, *, start, hold, ic, weights, substeps, max_delay_s
     pv_map, pv_log = PvMap.of(model, data.pv), data.pv
     if pv_map is not None:
         log, data, start, warm = _normalised(pv_map, log, model, weights, start, warm)
+    source = "given"
     if start is None:
-        start = warm.params if warm is not None else _arx_start(log, model, ic=ic, load=load)
+        start, source = (warm.params, "warm") if warm is not None else _arx_start(log, model, ic=ic, load=load)
     values = model.start_values(start)
     lags = [values[k] for k in model.lag_names] or [DEFAULT_LAG_SAMPLES * h]
     if substeps is None:
@@ -954,7 +967,8 @@ def _fit_fixed_ic(log, model, *, start, hold, ic, weights, substeps, max_delay_s
     else:
         w0 = _initial_guess(prob, data, start_point, phi_start, m)
     best, best_m, info, tried = _solve(prob, data, start_point, max_iter, m, w0, phi_start,
-                                       max_delay_steps + 1 if search_delay else 1, progress, t_solve, window=window)
+                                       max_delay_steps + 1 if search_delay else 1, progress, t_solve, window=window,
+                                       at_optimum=_start_is_optimum(source, model, hold, ic, weights))
     def result():
         return _make_result(prob, key, data, log, best, best_m, start_point, info, tried, pv_map, pv_log,
                             window=window, screen=screen)
@@ -994,11 +1008,22 @@ def _problem_key(model, n, hold, ic, substeps, lags, h, node_spacing, delay_wind
     return ProblemKey(model, n, hold, ic, substeps, node_spacing=int(node_spacing), delay_window=int(delay_window))
 
 
-def _solve(prob, data, start_point, max_iter, m, w0, phi_start, rounds, progress, t_solve, stage=None, window=1):
+def _start_is_optimum(source: str, model: Model, hold: str, ic: str, weights) -> bool:
+    """Whether a start from ``source`` is already this fit's optimum, to SRIVC's tolerance: SRIVC's
+    converged estimate of the model itself (:data:`~hotrod_nlp.ident.srivc.OWN_OPTIMUM_MODELS`), on the
+    problem SRIVC solves -- ZOH input, every sample weighted alike, the initial state steady or free
+    (as the fit's), no load (a load fit does not come here)."""
+    return (source == "srivc" and model.name in srivc.OWN_OPTIMUM_MODELS and hold == "zoh"
+            and ic in ("steady", "free") and weights is None)
+
+
+def _solve(prob, data, start_point, max_iter, m, w0, phi_start, rounds, progress, t_solve, stage=None, window=1,
+           at_optimum: bool = False):
     """``(best solution, its window's first integer delay, SolverInfo, every solution by that delay)``:
     the integer-delay search from ``w0`` at ``m`` over delay windows of ``window`` samples (with a load
-    ``stage``: that stage's weight and bounds)."""
-    solver = _Solver(prob, data, start_point, max_iter, stage, window)
+    ``stage``: that stage's weight and bounds).  ``at_optimum`` (:func:`_start_is_optimum`): the first
+    solve starts warm (:meth:`_Solver.solve`)."""
+    solver = _Solver(prob, data, start_point, max_iter, stage, window, at_optimum)
     m_cap = _integer_delay_cap(data.cv, prob.n)
     tried, solves = _search_integer_delay(solver, min(m, m_cap), w0, phi_start, m_cap, rounds, progress)
     # best over everything tried (the cost is continuous across integer steps)

@@ -120,7 +120,8 @@ from hotrod_nlp.io import require_excitation
 __all__ = ["SrivcResult", "srivc", "srivc_at_delay", "state_scan", "native_scan_available", "continuous_start",
            "start_values", "choose_start", "MAX_ITERATIONS", "TOLERANCE", "GRID_TOLERANCE", "DELAY_GRID_POINTS",
            "DELAY_REFINE_TOLERANCE", "MAX_DELAY_FRACTION", "NATIVE_SCAN_STATES", "START_LAG_FRACTION",
-           "START_LAG_SAMPLES", "STABILITY_MARGIN", "START_PREFERENCE_RATIO", "AUTO_LOAD_DIVISORS", "SUPPORTED_MODELS"]
+           "START_LAG_SAMPLES", "STABILITY_MARGIN", "START_PREFERENCE_RATIO", "AUTO_LOAD_DIVISORS", "SUPPORTED_MODELS",
+           "OWN_OPTIMUM_MODELS"]
 
 #: SRIVC iterations at one dead time before it is declared not converged.
 MAX_ITERATIONS = 40
@@ -177,11 +178,12 @@ _TAYLOR_BLOCKS = np.array([1.0 / math.factorial(k) if k <= _TAYLOR_TERMS else 0.
 # the regression's columns are scaled to unit maximum; a column below this is zero
 _COLUMN_FLOOR = 1e-300
 
-#: :func:`choose_start` takes SRIVC's start over the ARX start only when SRIVC's simulated MSE is
-#: lower by more than this factor.  Both starts lead the shooting fit to the same optimum when they
-#: are this close (the Hot Rod: ARX 0.219, SRIVC 0.1936, ratio 1.13, same optimum 0.193648 to 10
-#: digits), so the ARX start, and every output it gives, is kept there.
-START_PREFERENCE_RATIO = 1.25
+#: :func:`choose_start` takes SRIVC's start over the ARX start when SRIVC's simulated MSE times this
+#: factor is lower.  Until session 9 it was 1.25, so that the Hot Rod (ARX 0.219, SRIVC 0.1936, ratio
+#: 1.13) kept its ARX start and every output bit for bit; now the fit's first solve starts warm from a
+#: converged SRIVC start of the model itself (shooting._start_is_optimum): on the Hot Rod 3 IPOPT
+#: iterations instead of 7, the same optimum to 9 digits (docs/fit.md), so the better start is taken.
+START_PREFERENCE_RATIO = 1.0
 
 #: ``load_segment="auto"``: no load, or segments of the record divided by each of these; the choice
 #: is the smallest BIC (Schwarz 1978), N ln(MSE) + k ln(N), k the estimated quantities (the poles,
@@ -192,6 +194,10 @@ AUTO_LOAD_DIVISORS = (32, 16, 8, 4)
 
 #: The fit models SRIVC gives a start for, and the SRIVC order each uses.
 SUPPORTED_MODELS = {"fopdt": 1, "sopdt": 2, "sopdt3": 2}
+#: The fit models SRIVC estimates as they are, so that its converged start is that model's own
+#: simulated-output optimum (the Hot Rod: MSE 0.19364773924 against the fit's 0.19364773923); the
+#: SOPDT3's start splits the SOPDT's faster lag, no optimum of its own.
+OWN_OPTIMUM_MODELS = ("fopdt", "sopdt")
 
 
 # --------------------------------------------------------------------------- exact filtering
