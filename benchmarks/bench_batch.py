@@ -64,9 +64,10 @@ def _nlp_build_seconds(n: int) -> float:
     """Wall seconds to build one SOPDT shooting NLP of n samples (what a worker pays once per length)."""
     from hotrod_nlp.ident.models import SOPDT
     from hotrod_nlp.ident.shooting import ShootingProblem
+    from hotrod_nlp.ident.transcription import DEFAULT_MAX_ITER
 
     t0 = _clock.perf_counter()
-    ShootingProblem(SOPDT, n)
+    ShootingProblem(SOPDT, n, max_iter=DEFAULT_MAX_ITER)   # the NLP and its cold solver
     return _clock.perf_counter() - t0
 
 

@@ -215,8 +215,10 @@ class ShootingProblem:
         or every state at the first PV.
     substeps : int
         RK4 steps per piece of each interval.
-    max_iter : int
-        Iteration limit of the solvers built with the NLP (others are built on first use).
+    max_iter : int, optional
+        Iteration limit of a cold solver to build with the NLP; None (the default): every solver is
+        built on first use (:meth:`solver`), so a fit whose first solve starts warm never builds a
+        cold one (0.04 s at N = 86 400).
     load_segment : int
         Samples per segment of a piecewise-constant load at the plant input (module docstring);
         0 (default) for none.
@@ -232,7 +234,7 @@ class ShootingProblem:
     """
 
     def __init__(self, model: Model, n: int, *, hold: str = "zoh", ic: str = "steady", substeps: int = 1,
-                 max_iter: int = DEFAULT_MAX_ITER, load_segment: int = 0, node_spacing: int = 1,
+                 max_iter: int | None = None, load_segment: int = 0, node_spacing: int = 1,
                  delay_window: int = 1, hessian: str = "exact"):
         if hold not in HOLDS:
             raise OptionError(f"unknown hold {hold!r}; choose one of {', '.join(HOLDS)}")
@@ -269,7 +271,8 @@ class ShootingProblem:
         self._build_interval()
         self._build_nlp()
         self._chains.clear()      # the chains' symbols live on in the element functions that need them
-        self.solver(max_iter)
+        if max_iter is not None:
+            self.solver(max_iter)
         self.build_seconds = _time.perf_counter() - t_build
 
     # -- the interval map -------------------------------------------------------------------------
