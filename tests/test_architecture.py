@@ -129,16 +129,18 @@ def test_functions_are_short_or_say_why():
                     "in a comment ('# long because ...')")
 
 
-def _modules_at_start_up(verb: str) -> list:
-    """The modules a fresh interpreter holds once the parser of ``hotrod <verb>`` is built."""
-    probe = ("import json, sys\n"
-             "from hotrod_nlp.cli import build_parser\n"
-             f"build_parser(only={verb!r})\n"
-             "print(json.dumps(sorted(sys.modules)))\n")
+def _modules_after(code: str, timeout: float = 120) -> list:
+    """The modules a fresh interpreter holds after running ``code`` (which prints nothing)."""
+    probe = f"import json, sys\n{code}\nprint(json.dumps(sorted(sys.modules)))\n"
     env = dict(os.environ, PYTHONPATH=str(PACKAGE.parent))
-    done = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, env=env, timeout=120)
+    done = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, env=env, timeout=timeout)
     assert done.returncode == 0, done.stderr
     return json.loads(done.stdout)
+
+
+def _modules_at_start_up(verb: str) -> list:
+    """The modules a fresh interpreter holds once the parser of ``hotrod <verb>`` is built."""
+    return _modules_after(f"from hotrod_nlp.cli import build_parser\nbuild_parser(only={verb!r})")
 
 
 def test_hotrod_fit_imports_only_its_own_path():
@@ -165,16 +167,9 @@ FIT_RUN_FORBIDDEN = FIT_PATH_FORBIDDEN + ("importlib.metadata", "numpy.ma")
 def test_hotrod_fit_runs_without_the_lazy_packages(hotrod_path):
     # Truth: the import rule above, on the modules a fresh interpreter holds after a whole ``hotrod fit``
     # of the Hot Rod (its default options) -- start-up and run together.
-    probe = ("import contextlib, io, json, sys\n"
-             "from hotrod_nlp.cli import main\n"
-             "with contextlib.redirect_stdout(io.StringIO()):\n"
-             f"    status = main(['fit', {str(hotrod_path)!r}, '--json'])\n"
-             "print(json.dumps([status, sorted(sys.modules)]))\n")
-    env = dict(os.environ, PYTHONPATH=str(PACKAGE.parent))
-    done = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, env=env, timeout=300)
-    assert done.returncode == 0, done.stderr
-    status, modules = json.loads(done.stdout)
-    assert status == 0
+    modules = _modules_after("import contextlib, io\nfrom hotrod_nlp.cli import main\n"
+                             "with contextlib.redirect_stdout(io.StringIO()):\n"
+                             f"    assert main(['fit', {str(hotrod_path)!r}, '--json']) == 0", timeout=300)
     loaded = sorted({p for p in FIT_RUN_FORBIDDEN for m in modules if m == p or m.startswith(p + ".")})
     assert loaded == [], f"a whole hotrod fit imports {loaded}"
 
