@@ -186,6 +186,8 @@ def console_main() -> None:
     status = main()
     if not _quick_exit_is_safe():
         sys.exit(status)
+    # what the interpreter's own exit runs first (and clears, so nothing runs twice): CPython's one
+    # entry point to the registered exit handlers
     atexit._run_exitfuncs()
     if _quick_exit_is_safe():        # an exit handler may have written, or started a thread
         os._exit(status)
