@@ -74,6 +74,37 @@ def test_a_start_at_the_optimum_is_solved_warm_to_the_same_optimum(hotrod_log, h
     assert hotrod_fit.solver.iterations < cold.solver.iterations
 
 
+def _newey_west_by_lags(J, r, JtJ_inv, dof, n_fit, bandwidth):
+    """Newey & West (1987) as written: the Bartlett-weighted sum of the lag covariances, lag by lag."""
+    G = J * r[:, None]
+    B = G.T @ G
+    for lag in range(1, bandwidth + 1):
+        gamma = G[lag:].T @ G[:-lag]
+        B += (1.0 - lag / (bandwidth + 1.0)) * (gamma + gamma.T)
+    return JtJ_inv @ B @ JtJ_inv * (n_fit / dof)
+
+
+@pytest.mark.parametrize("n, phi", [(300, 0.0), (1318, 0.9), (5000, 0.99), (20000, 0.999)])
+def test_robust_covariance_is_the_lag_by_lag_sum(n, phi):
+    # Truth: the Newey-West sum lag by lag (_newey_west_by_lags), on AR(1) residuals whose bandwidth
+    # runs from a few lags to over a thousand; the FFT's rounding is relative to the scores' size, so
+    # each entry is compared relative to sqrt(C_ii C_jj) (tolerance 1e-12; measured 1.7e-14 at most)
+    rng = np.random.default_rng(n)
+    e = rng.normal(size=n)
+    r = np.empty(n)
+    r[0] = e[0]
+    for t in range(1, n):
+        r[t] = phi * r[t - 1] + e[t]
+    J = rng.normal(size=(n, 5)) * np.array([1.0, 1e3, 1e-3, 1.0, 10.0])
+    JtJ_inv = np.linalg.inv(J.T @ J)
+    bandwidth = shooting.residual_autocorrelation(r, shooting.ACF_CUTOFF)[1]
+    assert bandwidth >= (1 if phi == 0.0 else 10)
+    got = shooting._autocorrelation_robust_covariance(J, r, JtJ_inv, n - 5, n)
+    want = _newey_west_by_lags(J, r, JtJ_inv, n - 5, n, bandwidth)
+    scale = np.sqrt(np.outer(np.diag(want), np.diag(want)))
+    assert np.max(np.abs(got - want) / scale) < 1e-12
+
+
 def test_transcription_matches_exact_simulator():
     """The interval map (two RK4 pieces split at the delayed switch) against the exact plant."""
     plant = VirtualHotRod(dead_time=17.37, noise_sd=0.0, resolution=0.0)

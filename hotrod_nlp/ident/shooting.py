@@ -1379,10 +1379,24 @@ def _autocorrelation_robust_covariance(J, r, JtJ_inv, dof, n_fit):
     acf, bandwidth = residual_autocorrelation(r, ACF_CUTOFF)
     G = J * r[:, None]
     B = G.T @ G
-    for lag in range(1, bandwidth + 1):
-        gamma = G[lag:].T @ G[:-lag]
-        B += (1.0 - lag / (bandwidth + 1.0)) * (gamma + gamma.T)
+    if bandwidth:
+        # sum_l w_l Gamma_l = G^T H, H the Bartlett-weighted sum of the lagged scores: one product
+        # instead of one per lag (L products of N rows cost O(N L): 0.9 s at N = 86 400 with L = 1745)
+        cross = G.T @ _bartlett_lagged_sum(G, bandwidth)
+        B += cross + cross.T
     return JtJ_inv @ B @ JtJ_inv * (n_fit / dof)
+
+
+def _bartlett_lagged_sum(G: np.ndarray, bandwidth: int) -> np.ndarray:
+    r"""``H[t] = sum_{l=1..L} (1 - l/(L+1)) G[t-l]`` (rows; ``G`` zero before the record), so that
+    :math:`G^\top H = \sum_{l=1}^{L} w_l \Gamma_l` of :func:`_autocorrelation_robust_covariance`:
+    each column convolved with the Bartlett taps by FFT, O(N log N) whatever the bandwidth."""
+    n = G.shape[0]
+    taps = np.zeros(bandwidth + 1)
+    taps[1:] = 1.0 - np.arange(1, bandwidth + 1) / (bandwidth + 1.0)
+    size = 1 << (n + bandwidth).bit_length()           # at least the linear convolution's n + L
+    spectrum = np.fft.rfft(G, size, axis=0) * np.fft.rfft(taps, size)[:, None]
+    return np.fft.irfft(spectrum, size, axis=0)[:n]
 
 
 def _at_bound(p_tilde, lower, upper) -> list:
