@@ -670,7 +670,8 @@ def fit_arx_constrained_data(data: ArxData, *, ambient_bounds=None, gain_sign: f
 
 def _osqp_polish() -> dict:
     """OSQP's solution-polishing switch (renamed from ``polish`` to ``polishing`` in OSQP 1.0)."""
-    # imported here: importlib.metadata costs about 10 ms, and only the constrained QP asks
+    # imported here: importlib.metadata costs 19-28 ms (it pulls in email and zipfile), and only the
+    # constrained QP asks
     from importlib.metadata import PackageNotFoundError, version
     try:
         major = int(version("osqp").split(".")[0])
