@@ -40,6 +40,7 @@ import datetime as _dt
 import json
 import math
 import os
+import statistics
 import subprocess
 import sys
 import tempfile
@@ -397,15 +398,14 @@ def _accuracy_table(rows):
     return lines
 
 
-def _pair_ratios(pairs) -> list:
-    """The wall-time ratio N = 86 400 / Hot Rod of each pair whose two runs finished."""
-    return [day.wall / hot.wall for hot, day in pairs if hot.ok and day.ok]
+def _pair_ratios(pairs, measure: str = "wall") -> list:
+    """The ratio N = 86 400 / Hot Rod of ``measure`` ("wall" or "cpu") of each pair whose two runs finished."""
+    return [getattr(day, measure) / getattr(hot, measure) for hot, day in pairs if hot.ok and day.ok]
 
 
 def _median(values):
-    ordered = sorted(values)
-    k = len(ordered)
-    return None if not k else (ordered[k // 2] if k % 2 else 0.5 * (ordered[k // 2 - 1] + ordered[k // 2]))
+    """The median of ``values``, None for none."""
+    return statistics.median(values) if values else None
 
 
 def _pairs_table(pairs) -> list:
@@ -415,8 +415,7 @@ def _pairs_table(pairs) -> list:
         ok = hot.ok and day.ok
         lines.append(f"| {k} | {hot.wall:.2f} | {hot.cpu:.2f} | {day.wall:.2f} | {day.cpu:.2f} | "
                      f"{_f(day.wall / hot.wall if ok else None, '.2f')} | {_f(day.cpu / hot.cpu if ok else None, '.2f')} |")
-    walls = _pair_ratios(pairs)
-    cpus = [day.cpu / hot.cpu for hot, day in pairs if hot.ok and day.ok]
+    walls, cpus = _pair_ratios(pairs), _pair_ratios(pairs, "cpu")
     lines.append(f"| median | {_f(_median([h.wall for h, _ in pairs]), '.2f')} | {_f(_median([h.cpu for h, _ in pairs]), '.2f')} | "
                  f"{_f(_median([d.wall for _, d in pairs]), '.2f')} | {_f(_median([d.cpu for _, d in pairs]), '.2f')} | "
                  f"{_f(_median(walls), '.2f')} | {_f(_median(cpus), '.2f')} |")
